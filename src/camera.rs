@@ -1,0 +1,283 @@
+//! Camera models. The factors and the filter only see [`CameraModel`]: a model maps an
+//! observed pixel to a ray and a camera-frame point to an observed pixel, each with its
+//! Jacobians with respect to the model's internal (scaled) parameter vector.
+//!
+//! [`RadialCamera`] is the model of conventions.md (the paper's Eq. 2–3 without
+//! decentering): the radial correction is applied to OBSERVED coordinates.
+
+use nalgebra::{Matrix2, Matrix3x2, SMatrix, SVector, Vector2, Vector3};
+
+/// Internal parameters per camera in the estimator state. A model with fewer leaves
+/// the extra ones with zero Jacobians; a model with more raises this constant.
+pub const NI: usize = 6;
+pub type Intrinsics = SVector<f64, NI>;
+
+/// Observed pixel → ray in the camera frame (not unit length; only its direction matters
+/// to the factors, its length is of order 1).
+pub struct Unprojection {
+    pub ray: Vector3<f64>,
+    pub d_pixel: Matrix3x2<f64>,
+    pub d_param: SMatrix<f64, 3, NI>,
+}
+
+/// Camera-frame point → observed pixel.
+pub struct Projection {
+    pub pixel: Vector2<f64>,
+    pub d_point: SMatrix<f64, 2, 3>,
+    pub d_param: SMatrix<f64, 2, NI>,
+}
+
+pub trait CameraModel: Clone + Send + 'static {
+    fn unproject(&self, pixel: &Vector2<f64>) -> Unprojection;
+    /// `None` when the point is behind the camera or outside the model's valid region.
+    fn project(&self, point: &Vector3<f64>) -> Option<Projection>;
+    fn params(&self) -> Intrinsics;
+    /// Apply a correction δ to the internal parameters (x ← x + δ).
+    fn retract(&mut self, delta: &Intrinsics);
+}
+
+/// f = f0 + df, c = c0 + dc, K = k1 r² + k2 r⁴ + k3 r⁶ on observed coordinates.
+/// Internal parameters: p = (df, dcx, dcy, k1·f0², k2·f0⁴, k3·f0⁶), so that each is an
+/// O(1)..O(px) effect and the information matrix stays well conditioned.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RadialCamera {
+    pub f0: f64,
+    pub cx0: f64,
+    pub cy0: f64,
+    pub p: Intrinsics,
+}
+
+/// The same model in the units of files and output (px, px⁻², px⁻⁴, px⁻⁶).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct RadialParams {
+    pub f: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub k3: f64,
+}
+
+impl RadialCamera {
+    pub fn nominal(f0: f64, cx0: f64, cy0: f64) -> Self {
+        RadialCamera { f0, cx0, cy0, p: Intrinsics::zeros() }
+    }
+
+    pub fn from_params(f0: f64, cx0: f64, cy0: f64, q: &RadialParams) -> Self {
+        let p = Intrinsics::from([
+            q.f - f0,
+            q.cx - cx0,
+            q.cy - cy0,
+            q.k1 * f0.powi(2),
+            q.k2 * f0.powi(4),
+            q.k3 * f0.powi(6),
+        ]);
+        RadialCamera { f0, cx0, cy0, p }
+    }
+
+    pub fn to_params(&self) -> RadialParams {
+        let p = &self.p;
+        RadialParams {
+            f: self.f(),
+            cx: self.cx0 + p[1],
+            cy: self.cy0 + p[2],
+            k1: p[3] / self.f0.powi(2),
+            k2: p[4] / self.f0.powi(4),
+            k3: p[5] / self.f0.powi(6),
+        }
+    }
+
+    /// Internal-unit sigmas → file-unit sigmas (the map is linear and diagonal).
+    pub fn sigma_to_params(&self, s: &Intrinsics) -> RadialParams {
+        RadialParams {
+            f: s[0],
+            cx: s[1],
+            cy: s[2],
+            k1: s[3] / self.f0.powi(2),
+            k2: s[4] / self.f0.powi(4),
+            k3: s[5] / self.f0.powi(6),
+        }
+    }
+
+    /// File-unit sigmas → internal units.
+    pub fn sigma_from_params(f0: f64, s: &RadialParams) -> Intrinsics {
+        Intrinsics::from([s.f, s.cx, s.cy, s.k1 * f0.powi(2), s.k2 * f0.powi(4), s.k3 * f0.powi(6)])
+    }
+
+    pub fn f(&self) -> f64 {
+        self.f0 + self.p[0]
+    }
+
+    fn centre(&self) -> Vector2<f64> {
+        Vector2::new(self.cx0 + self.p[1], self.cy0 + self.p[2])
+    }
+
+    /// K(ρ²) and dK/dρ² with ρ = r/f0.
+    fn radial(&self, rho2: f64) -> (f64, f64) {
+        let (q1, q2, q3) = (self.p[3], self.p[4], self.p[5]);
+        let k = rho2 * (q1 + rho2 * (q2 + rho2 * q3));
+        let dk = q1 + rho2 * (2.0 * q2 + 3.0 * rho2 * q3);
+        (k, dk)
+    }
+
+    /// Ideal offsets m = w·(1 − K) of an observed offset w from the principal point, with
+    /// ∂m/∂w and ∂m/∂(q1, q2, q3).
+    fn ideal(&self, w: &Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>, SMatrix<f64, 2, 3>) {
+        let s2 = 1.0 / (self.f0 * self.f0);
+        let rho2 = w.norm_squared() * s2;
+        let (k, dk) = self.radial(rho2);
+        let g = 1.0 - k;
+        let m_w = Matrix2::identity() * g - (w * w.transpose()) * (2.0 * dk * s2);
+        let m_q = SMatrix::<f64, 2, 3>::from_columns(&[-w * rho2, -w * rho2 * rho2, -w * rho2 * rho2 * rho2]);
+        (w * g, m_w, m_q)
+    }
+
+    /// Observed offset from the principal point whose ideal offset is `m` (Newton on
+    /// ρ(1 − K(ρ)) = ρ'). `None` beyond the fold of the radial map.
+    fn distort(&self, m: &Vector2<f64>) -> Option<Vector2<f64>> {
+        let target = m.norm();
+        if target < 1e-12 {
+            return Some(*m);
+        }
+        let s2 = 1.0 / (self.f0 * self.f0);
+        let mut r = target;
+        for _ in 0..30 {
+            let (k, dk) = self.radial(r * r * s2);
+            let phi = r * (1.0 - k) - target;
+            let dphi = 1.0 - k - 2.0 * r * r * s2 * dk;
+            if !(dphi > 1e-6) {
+                return None;
+            }
+            let step = phi / dphi;
+            r -= step;
+            if !(r > 0.0) {
+                return None;
+            }
+            if step.abs() < 1e-13 * target.max(1.0) {
+                return Some(m * (r / target));
+            }
+        }
+        None
+    }
+}
+
+impl CameraModel for RadialCamera {
+    fn unproject(&self, pixel: &Vector2<f64>) -> Unprojection {
+        let s = 1.0 / self.f0;
+        let w = pixel - self.centre();
+        let (m, m_w, m_q) = self.ideal(&w);
+        let ray = Vector3::new(m.x * s, m.y * s, self.f() * s);
+        let mut d_pixel = Matrix3x2::zeros();
+        d_pixel.fixed_view_mut::<2, 2>(0, 0).copy_from(&(m_w * s));
+        let mut d_param = SMatrix::<f64, 3, NI>::zeros();
+        d_param[(2, 0)] = s;
+        d_param.fixed_view_mut::<2, 2>(0, 1).copy_from(&(-m_w * s));
+        d_param.fixed_view_mut::<2, 3>(0, 3).copy_from(&(m_q * s));
+        Unprojection { ray, d_pixel, d_param }
+    }
+
+    fn project(&self, point: &Vector3<f64>) -> Option<Projection> {
+        let z = point.z;
+        if !(z > 1e-9) {
+            return None;
+        }
+        let f = self.f();
+        let xn = Vector2::new(point.x / z, point.y / z);
+        let w = self.distort(&(xn * f))?;
+        let (_, m_w, m_q) = self.ideal(&w);
+        let inv = m_w.try_inverse()?;
+        let dm_dpoint = SMatrix::<f64, 2, 3>::new(f / z, 0.0, -f * xn.x / z, 0.0, f / z, -f * xn.y / z);
+        let mut d_param = SMatrix::<f64, 2, NI>::zeros();
+        d_param.set_column(0, &(inv * xn));
+        d_param[(0, 1)] = 1.0;
+        d_param[(1, 2)] = 1.0;
+        d_param.fixed_view_mut::<2, 3>(0, 3).copy_from(&(-inv * m_q));
+        Some(Projection { pixel: self.centre() + w, d_point: inv * dm_dpoint, d_param })
+    }
+
+    fn params(&self) -> Intrinsics {
+        self.p
+    }
+
+    fn retract(&mut self, delta: &Intrinsics) {
+        self.p += delta;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth() -> RadialCamera {
+        let q = RadialParams { f: 684.2, cx: 322.0, cy: 236.5, k1: 5e-7, k2: 4e-13, k3: 4.5e-19 };
+        RadialCamera::from_params(686.2, 319.5, 239.5, &q)
+    }
+
+    #[test]
+    fn params_round_trip() {
+        let c = truth();
+        let q = c.to_params();
+        assert!((q.k2 - 4e-13).abs() < 1e-25 && (q.f - 684.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn project_inverts_unproject() {
+        let c = truth();
+        for &(u, v) in &[(0.0, 0.0), (639.0, 479.0), (319.5, 239.5), (100.0, 400.0), (600.0, 20.0)] {
+            let px = Vector2::new(u, v);
+            let ray = c.unproject(&px).ray;
+            let back = c.project(&(ray * 17.0)).unwrap().pixel;
+            assert!((back - px).norm() < 1e-9, "{px} -> {back}");
+        }
+    }
+
+    fn perturbed(c: &RadialCamera, i: usize, h: f64) -> RadialCamera {
+        let mut d = Intrinsics::zeros();
+        d[i] = h;
+        let mut c2 = *c;
+        c2.retract(&d);
+        c2
+    }
+
+    #[test]
+    fn unproject_jacobians_match_central_differences() {
+        let c = truth();
+        let px = Vector2::new(57.0, 431.0);
+        let un = c.unproject(&px);
+        for i in 0..NI {
+            let h = 1e-5;
+            let d = (perturbed(&c, i, h).unproject(&px).ray - perturbed(&c, i, -h).unproject(&px).ray) / (2.0 * h);
+            assert!((d - un.d_param.column(i)).norm() < 1e-8 * (1.0 + d.norm()), "param {i}");
+        }
+        for j in 0..2 {
+            let mut e = Vector2::zeros();
+            e[j] = 1e-4;
+            let d = (c.unproject(&(px + e)).ray - c.unproject(&(px - e)).ray) / 2e-4;
+            assert!((d - un.d_pixel.column(j)).norm() < 1e-9, "pixel {j}");
+        }
+    }
+
+    #[test]
+    fn project_jacobians_match_central_differences() {
+        let c = truth();
+        let x = Vector3::new(-6.1, 4.2, 14.0);
+        let pr = c.project(&x).unwrap();
+        for i in 0..NI {
+            let h = 1e-5;
+            let d = (perturbed(&c, i, h).project(&x).unwrap().pixel - perturbed(&c, i, -h).project(&x).unwrap().pixel)
+                / (2.0 * h);
+            assert!((d - pr.d_param.column(i)).norm() < 1e-6 * (1.0 + d.norm()), "param {i}: {d} vs {}", pr.d_param.column(i));
+        }
+        for j in 0..3 {
+            let mut e = Vector3::zeros();
+            e[j] = 1e-5;
+            let d = (c.project(&(x + e)).unwrap().pixel - c.project(&(x - e)).unwrap().pixel) / 2e-5;
+            assert!((d - pr.d_point.column(j)).norm() < 1e-6 * (1.0 + d.norm()), "point {j}");
+        }
+    }
+
+    #[test]
+    fn behind_camera_is_rejected() {
+        assert!(truth().project(&Vector3::new(0.0, 0.0, -1.0)).is_none());
+    }
+}
