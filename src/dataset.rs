@@ -2,6 +2,8 @@
 
 use crate::calib::Nominal;
 use crate::document::Document;
+use serde::Serialize;
+use std::path::Path;
 
 /// One 4-view correspondence: raw observed pixels (ul, vl, ur, vr) at `epoch` and at
 /// `epoch − 1`.
@@ -71,4 +73,492 @@ pub struct Dataset {
     pub gpsins: Vec<GpsIns>,
     pub truth: Option<Document>,
     pub skipped: Skipped,
+}
+
+const INFO: &str = "dataset.toml";
+const EPOCHS: &str = "epochs.csv";
+const TRACKS: &str = "tracks.csv";
+const GPSINS: &str = "gpsins.csv";
+const TRUTH: &str = "truth.json";
+
+// Full headers; the reader also accepts the first `*_MIN` columns alone.
+const EPOCHS_HEADER: &[&str] = &["epoch", "t"];
+const TRACKS_HEADER: &[&str] = &["epoch", "ul", "vl", "ur", "vr", "ul_prev", "vl_prev", "ur_prev", "vr_prev", "track"];
+const TRACKS_MIN: usize = 9;
+const GPSINS_HEADER: &[&str] = &[
+    "t", "lat_deg", "lon_deg", "h_m", "roll_deg", "pitch_deg", "heading_deg",
+    "sd_n_m", "sd_e_m", "sd_d_m", "sd_roll_deg", "sd_pitch_deg", "sd_heading_deg",
+];
+const GPSINS_MIN: usize = 7;
+
+/// A dataset file that could not be read or used: the file, and where known the 1-based
+/// line and column (with the column's header name).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetError {
+    pub file: String,
+    pub line: Option<usize>,
+    pub column: Option<(usize, String)>,
+    pub message: String,
+}
+
+impl DatasetError {
+    fn new(file: &str, message: impl Into<String>) -> Self {
+        DatasetError { file: file.to_string(), line: None, column: None, message: message.into() }
+    }
+
+    fn at(file: &str, line: usize, message: impl Into<String>) -> Self {
+        DatasetError { line: Some(line), ..Self::new(file, message) }
+    }
+}
+
+impl std::fmt::Display for DatasetError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.file)?;
+        if let Some(line) = self.line {
+            write!(f, " line {line}")?;
+        }
+        if let Some((col, name)) = &self.column {
+            write!(f, ", column {col} ({name})")?;
+        }
+        write!(f, ": {}", self.message)
+    }
+}
+
+impl std::error::Error for DatasetError {}
+
+impl Dataset {
+    pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
+        let info = read_info(&read_required(dir, INFO)?)?;
+        let epochs = read_epochs(&read_required(dir, EPOCHS)?)?;
+        let (rows, skipped) = read_tracks(&read_required(dir, TRACKS)?, &epochs)?;
+        let gpsins = match read_optional(dir, GPSINS)? {
+            Some(text) => read_gpsins(&text)?,
+            None => Vec::new(),
+        };
+        let truth = match read_optional(dir, TRUTH)? {
+            Some(text) => Some(Document::from_json(&text).map_err(|e| DatasetError::new(TRUTH, e.to_string()))?),
+            None => None,
+        };
+        Ok(Dataset { info, epochs, rows, gpsins, truth, skipped })
+    }
+
+    /// Writes every file of the dataset; optional files the dataset lacks are removed, so
+    /// that reading the folder back gives this dataset and not a stale part of another.
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        write_atomic(dir, INFO, &info_toml(&self.info)?)?;
+
+        let mut s = csv_line(EPOCHS_HEADER.iter());
+        for e in &self.epochs {
+            s += &format!("{},{}\n", e.index, e.t);
+        }
+        write_atomic(dir, EPOCHS, &s)?;
+
+        let with_track = !self.rows.is_empty() && self.rows.iter().all(|r| r.track.is_some());
+        let ncols = if with_track { TRACKS_HEADER.len() } else { TRACKS_MIN };
+        let mut s = csv_line(TRACKS_HEADER[..ncols].iter());
+        for r in &self.rows {
+            let mut fields: Vec<String> = vec![r.epoch.to_string()];
+            fields.extend(r.cur.iter().chain(&r.prev).map(f64::to_string));
+            fields.extend(r.track.filter(|_| with_track).map(|t| t.to_string()));
+            s += &csv_line(fields.iter());
+        }
+        write_atomic(dir, TRACKS, &s)?;
+
+        if self.gpsins.is_empty() {
+            remove_if_present(&dir.join(GPSINS))?;
+        } else {
+            let with_sd = self.gpsins.iter().all(|g| g.sd.is_some());
+            let ncols = if with_sd { GPSINS_HEADER.len() } else { GPSINS_MIN };
+            let mut s = csv_line(GPSINS_HEADER[..ncols].iter());
+            for g in &self.gpsins {
+                let mut v = vec![g.t, g.lat_deg, g.lon_deg, g.h_m, g.roll_deg, g.pitch_deg, g.heading_deg];
+                v.extend(g.sd.filter(|_| with_sd).into_iter().flatten());
+                s += &csv_line(v.iter());
+            }
+            write_atomic(dir, GPSINS, &s)?;
+        }
+
+        match &self.truth {
+            Some(doc) => write_atomic(dir, TRUTH, &(doc.to_json_pretty() + "\n")),
+            None => remove_if_present(&dir.join(TRUTH)),
+        }
+    }
+
+    /// The rows of `epoch` (requires `rows` sorted by epoch, as `read` leaves them).
+    pub fn rows_of(&self, epoch: u32) -> &[Row] {
+        let lo = self.rows.partition_point(|r| r.epoch < epoch);
+        let hi = self.rows.partition_point(|r| r.epoch <= epoch);
+        &self.rows[lo..hi]
+    }
+}
+
+// ---------------------------------------------------------------- files
+
+fn read_required(dir: &Path, name: &str) -> Result<String, DatasetError> {
+    read_optional(dir, name)?
+        .ok_or_else(|| DatasetError::new(name, format!("missing required file {}", dir.join(name).display())))
+}
+
+/// `Ok(None)` when the file does not exist.
+fn read_optional(dir: &Path, name: &str) -> Result<Option<String>, DatasetError> {
+    let path = dir.join(name);
+    match std::fs::read_to_string(&path) {
+        Ok(text) => Ok(Some(text)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(DatasetError::new(name, format!("cannot read {}: {e}", path.display()))),
+    }
+}
+
+fn write_atomic(dir: &Path, name: &str, contents: &str) -> std::io::Result<()> {
+    let tmp = dir.join(format!("{name}.tmp"));
+    std::fs::write(&tmp, contents)?;
+    std::fs::rename(&tmp, dir.join(name))
+}
+
+fn remove_if_present(path: &Path) -> std::io::Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
+    }
+}
+
+fn csv_line<T: std::fmt::Display>(fields: impl Iterator<Item = T>) -> String {
+    let mut s = fields.map(|f| f.to_string()).collect::<Vec<_>>().join(",");
+    s.push('\n');
+    s
+}
+
+// ---------------------------------------------------------------- CSV
+
+/// One data line of a CSV file, with enough context to say where a bad field is.
+struct Record<'a> {
+    file: &'static str,
+    line: usize,
+    names: &'static [&'static str],
+    fields: Vec<&'a str>,
+}
+
+impl Record<'_> {
+    fn err(&self, i: usize, message: String) -> DatasetError {
+        DatasetError {
+            column: Some((i + 1, self.names[i].to_string())),
+            ..DatasetError::at(self.file, self.line, message)
+        }
+    }
+
+    /// Any f64, including NaN and infinities (the caller decides what they mean).
+    fn number(&self, i: usize) -> Result<f64, DatasetError> {
+        let s = self.fields[i];
+        s.parse().map_err(|_| self.err(i, format!("expected a number, found {s:?}")))
+    }
+
+    fn finite(&self, i: usize) -> Result<f64, DatasetError> {
+        let x = self.number(i)?;
+        if x.is_finite() { Ok(x) } else { Err(self.err(i, format!("expected a finite number, found {:?}", self.fields[i]))) }
+    }
+
+    fn integer<T: std::str::FromStr>(&self, i: usize) -> Result<T, DatasetError> {
+        let s = self.fields[i];
+        s.parse().map_err(|_| self.err(i, format!("expected a non-negative integer, found {s:?}")))
+    }
+}
+
+/// Splits a CSV text into data records after checking its header: `header[..min]` or all
+/// of `header`. Lines are trimmed; empty lines are skipped; every record has as many
+/// fields as the header.
+fn records<'a>(
+    file: &'static str,
+    text: &'a str,
+    header: &'static [&'static str],
+    min: usize,
+) -> Result<Vec<Record<'a>>, DatasetError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty());
+    let expected = if min < header.len() {
+        format!("{:?} (optionally followed by {:?})", header[..min].join(","), format!(",{}", header[min..].join(",")))
+    } else {
+        format!("{:?}", header.join(","))
+    };
+    let Some((hline, htext)) = lines.next() else {
+        return Err(DatasetError::new(file, format!("empty file, expected the header {expected}")));
+    };
+    let found: Vec<&str> = htext.split(',').map(str::trim).collect();
+    if !(found.len() == min || found.len() == header.len()) || found[..] != header[..found.len()] {
+        return Err(DatasetError::at(file, hline, format!("expected the header {expected}, found {htext:?}")));
+    }
+    let names = &header[..found.len()];
+    lines
+        .map(|(line, l)| {
+            let fields: Vec<&str> = l.split(',').map(str::trim).collect();
+            let r = Record { file, line, names, fields };
+            if r.fields.len() < names.len() {
+                let i = r.fields.len();
+                Err(r.err(i, format!("missing: the line has {i} of {} fields (truncated?)", names.len())))
+            } else if r.fields.len() > names.len() {
+                Err(DatasetError::at(file, line, format!("expected {} fields, found {}", names.len(), r.fields.len())))
+            } else {
+                Ok(r)
+            }
+        })
+        .collect()
+}
+
+fn read_epochs(text: &str) -> Result<Vec<Epoch>, DatasetError> {
+    let mut epochs: Vec<Epoch> = Vec::new();
+    for r in records(EPOCHS, text, EPOCHS_HEADER, EPOCHS_HEADER.len())? {
+        let index: u32 = r.integer(0)?;
+        if let Some(last) = epochs.last().filter(|e| e.index >= index) {
+            return Err(r.err(0, format!("epoch {index} after epoch {}: epochs must be strictly increasing", last.index)));
+        }
+        epochs.push(Epoch { index, t: r.finite(1)? });
+    }
+    Ok(epochs)
+}
+
+fn read_tracks(text: &str, epochs: &[Epoch]) -> Result<(Vec<Row>, Skipped), DatasetError> {
+    let known = |e: u32| epochs.binary_search_by_key(&e, |x| x.index).is_ok();
+    let mut rows = Vec::new();
+    let mut skipped = Skipped::default();
+    for r in records(TRACKS, text, TRACKS_HEADER, TRACKS_MIN)? {
+        let epoch: u32 = r.integer(0)?;
+        let mut px = [0.0; 8];
+        for (i, p) in px.iter_mut().enumerate() {
+            *p = r.number(i + 1)?;
+        }
+        // An empty id lets a file with the column still carry rows without a track.
+        let track = match r.fields.get(TRACKS_MIN) {
+            Some(s) if !s.is_empty() => Some(r.integer::<u64>(TRACKS_MIN)?),
+            _ => None,
+        };
+        if px.iter().any(|p| !p.is_finite()) {
+            skipped.nonfinite += 1;
+        } else if epoch == 0 || !known(epoch) || !known(epoch - 1) {
+            skipped.unknown_epoch += 1;
+        } else {
+            let (cur, prev) = (px[..4].try_into().unwrap(), px[4..].try_into().unwrap());
+            rows.push(Row { epoch, cur, prev, track });
+        }
+    }
+    rows.sort_by_key(|r| r.epoch); // stable
+    Ok((rows, skipped))
+}
+
+fn read_gpsins(text: &str) -> Result<Vec<GpsIns>, DatasetError> {
+    records(GPSINS, text, GPSINS_HEADER, GPSINS_MIN)?
+        .iter()
+        .map(|r| {
+            let v = (0..r.fields.len()).map(|i| r.finite(i)).collect::<Result<Vec<f64>, _>>()?;
+            Ok(GpsIns {
+                t: v[0],
+                lat_deg: v[1],
+                lon_deg: v[2],
+                h_m: v[3],
+                roll_deg: v[4],
+                pitch_deg: v[5],
+                heading_deg: v[6],
+                sd: v[GPSINS_MIN..].try_into().ok(),
+            })
+        })
+        .collect()
+}
+
+// ---------------------------------------------------------------- dataset.toml
+
+/// One table of dataset.toml, named for error messages (`""` for the top level).
+struct Table<'a> {
+    name: &'static str,
+    t: &'a toml::Table,
+}
+
+impl<'a> Table<'a> {
+    fn err(&self, key: &str, message: String) -> DatasetError {
+        let key = if self.name.is_empty() { key.to_string() } else { format!("[{}] {key}", self.name) };
+        DatasetError::new(INFO, format!("{key}: {message}"))
+    }
+
+    fn sub(&self, name: &'static str, required: bool) -> Result<Option<Table<'a>>, DatasetError> {
+        match self.t.get(name) {
+            Some(toml::Value::Table(t)) => Ok(Some(Table { name, t })),
+            Some(v) => Err(DatasetError::new(INFO, format!("{name}: expected a table [{name}], found {v}"))),
+            None if required => Err(DatasetError::new(INFO, format!("missing table [{name}]"))),
+            None => Ok(None),
+        }
+    }
+
+    /// A finite number (TOML integer or float) satisfying `ok`, described by `range`.
+    fn number(&self, key: &str, ok: fn(f64) -> bool, range: &str) -> Result<Option<f64>, DatasetError> {
+        let Some(v) = self.t.get(key) else { return Ok(None) };
+        match as_f64(v) {
+            Some(x) if x.is_finite() && ok(x) => Ok(Some(x)),
+            _ => Err(self.err(key, format!("expected a finite number{range}, found {v}"))),
+        }
+    }
+
+    fn required(&self, key: &str, ok: fn(f64) -> bool, range: &str) -> Result<f64, DatasetError> {
+        self.number(key, ok, range)?
+            .ok_or_else(|| self.err(key, format!("missing, expected a finite number{range}")))
+    }
+
+    fn vec3(&self, key: &str, ok: fn(f64) -> bool, range: &str) -> Result<Option<[f64; 3]>, DatasetError> {
+        let Some(v) = self.t.get(key) else { return Ok(None) };
+        let xs: Option<Vec<f64>> = v.as_array().and_then(|a| a.iter().map(as_f64).collect());
+        match xs.and_then(|xs| <[f64; 3]>::try_from(xs).ok()) {
+            Some(x) if x.iter().all(|&c| c.is_finite() && ok(c)) => Ok(Some(x)),
+            _ => Err(self.err(key, format!("expected an array of 3 finite numbers{range}, found {v}"))),
+        }
+    }
+
+    fn size(&self, key: &str) -> Result<u32, DatasetError> {
+        let range = format!("an integer in [1, {}]", u32::MAX);
+        match self.t.get(key) {
+            Some(toml::Value::Integer(i)) if (1..=u32::MAX as i64).contains(i) => Ok(*i as u32),
+            Some(v) => Err(self.err(key, format!("expected {range}, found {v}"))),
+            None => Err(self.err(key, format!("missing, expected {range}"))),
+        }
+    }
+
+    fn nominal(&self, base: Option<Nominal>) -> Result<Nominal, DatasetError> {
+        let get = |key, default: Option<f64>, ok: fn(f64) -> bool, range| match default {
+            Some(d) => Ok(self.number(key, ok, range)?.unwrap_or(d)),
+            None => self.required(key, ok, range),
+        };
+        Ok(Nominal {
+            f0: get("f0", base.map(|b| b.f0), positive, " > 0")?,
+            cx0: get("cx0", base.map(|b| b.cx0), any, "")?,
+            cy0: get("cy0", base.map(|b| b.cy0), any, "")?,
+        })
+    }
+}
+
+fn as_f64(v: &toml::Value) -> Option<f64> {
+    match v {
+        toml::Value::Integer(i) => Some(*i as f64),
+        toml::Value::Float(x) => Some(*x),
+        _ => None,
+    }
+}
+
+fn positive(x: f64) -> bool {
+    x > 0.0
+}
+
+fn non_negative(x: f64) -> bool {
+    x >= 0.0
+}
+
+fn any(_: f64) -> bool {
+    true
+}
+
+fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
+    let root: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        DatasetError { line, ..DatasetError::new(INFO, e.message().to_string()) }
+    })?;
+    let root = Table { name: "", t: &root };
+    let camera = root.sub("camera", true)?.expect("required");
+    let stereo = root.sub("stereo", true)?.expect("required");
+    let base = camera.nominal(None)?;
+    let per_camera = |name| match root.sub(name, false)? {
+        Some(t) => t.nominal(Some(base)),
+        None => Ok(base),
+    };
+    let key = "baseline_nominal_m";
+    let baseline_nominal_m = match stereo.t.get(key) {
+        Some(v) if v.as_array().is_none() => [stereo.required(key, any, " or an array of 3 finite numbers")?, 0.0, 0.0],
+        Some(_) => stereo.vec3(key, any, "")?.expect("present"),
+        None => return Err(stereo.err(key, "missing, expected a number b (meaning [b, 0, 0]) or an array of 3".into())),
+    };
+    let system = match root.sub("system", false)? {
+        Some(t) => Some(SystemNominal {
+            lever_arm_nominal_m: t.vec3("lever_arm_nominal_m", any, "")?,
+            rotvec_camera_to_body_nominal_deg: t.vec3("rotvec_camera_to_body_nominal_deg", any, "")?,
+            lever_arm_sigma_m: t.vec3("lever_arm_sigma_m", non_negative, " ≥ 0")?,
+            rotvec_camera_to_body_sigma_deg: t.vec3("rotvec_camera_to_body_sigma_deg", non_negative, " ≥ 0")?,
+        }),
+        None => None,
+    };
+    let description = match root.t.get("description") {
+        Some(toml::Value::String(s)) => s.clone(),
+        Some(v) => return Err(root.err("description", format!("expected a string, found {v}"))),
+        None => String::new(),
+    };
+    Ok(DatasetInfo {
+        width: camera.size("width")?,
+        height: camera.size("height")?,
+        left: per_camera("left")?,
+        right: per_camera("right")?,
+        pixel_sigma: camera.required("pixel_sigma", positive, " > 0")?,
+        baseline_nominal_m,
+        system,
+        description,
+    })
+}
+
+/// dataset.toml in a fixed, readable key order (a `toml::Table` would sort the keys).
+fn info_toml(info: &DatasetInfo) -> std::io::Result<String> {
+    #[derive(Serialize)]
+    struct Out<'a> {
+        description: &'a str,
+        camera: CameraOut,
+        left: NominalOut,
+        right: NominalOut,
+        stereo: StereoOut,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        system: Option<SystemOut>,
+    }
+    #[derive(Serialize)]
+    struct CameraOut {
+        width: u32,
+        height: u32,
+        f0: f64,
+        cx0: f64,
+        cy0: f64,
+        pixel_sigma: f64,
+    }
+    #[derive(Serialize)]
+    struct NominalOut {
+        f0: f64,
+        cx0: f64,
+        cy0: f64,
+    }
+    #[derive(Serialize)]
+    struct StereoOut {
+        baseline_nominal_m: [f64; 3],
+    }
+    #[derive(Serialize)]
+    struct SystemOut {
+        #[serde(skip_serializing_if = "Option::is_none")]
+        lever_arm_nominal_m: Option<[f64; 3]>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        rotvec_camera_to_body_nominal_deg: Option<[f64; 3]>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        lever_arm_sigma_m: Option<[f64; 3]>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        rotvec_camera_to_body_sigma_deg: Option<[f64; 3]>,
+    }
+    let nominal = |n: &Nominal| NominalOut { f0: n.f0, cx0: n.cx0, cy0: n.cy0 };
+    let out = Out {
+        description: &info.description,
+        // [camera] carries the left camera's nominals; [left]/[right] are always written.
+        camera: CameraOut {
+            width: info.width,
+            height: info.height,
+            f0: info.left.f0,
+            cx0: info.left.cx0,
+            cy0: info.left.cy0,
+            pixel_sigma: info.pixel_sigma,
+        },
+        left: nominal(&info.left),
+        right: nominal(&info.right),
+        stereo: StereoOut { baseline_nominal_m: info.baseline_nominal_m },
+        system: info.system.map(|s| SystemOut {
+            lever_arm_nominal_m: s.lever_arm_nominal_m,
+            rotvec_camera_to_body_nominal_deg: s.rotvec_camera_to_body_nominal_deg,
+            lever_arm_sigma_m: s.lever_arm_sigma_m,
+            rotvec_camera_to_body_sigma_deg: s.rotvec_camera_to_body_sigma_deg,
+        }),
+    };
+    toml::to_string(&out).map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))
 }

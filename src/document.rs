@@ -1,5 +1,9 @@
 //! The calibration document `srecal.calibration/1` (conventions.md), as serde types.
 
+use crate::calib::{Nominal, StereoCalibration, SystemCalibration};
+use crate::camera::{RadialCamera, RadialParams};
+use crate::so3;
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 pub const SCHEMA: &str = "srecal.calibration/1";
@@ -88,4 +92,218 @@ pub struct HealthDoc {
     pub state: HealthState,
     /// Flag names as in conventions.md (`LOW_FEATURES`, `OUTLIERS_HIGH`, …).
     pub flags: Vec<String>,
+}
+
+/// Why a document was rejected.
+#[derive(Debug)]
+pub enum DocumentError {
+    /// Not JSON, or JSON that does not have the document's fields (serde_json's message
+    /// carries the line and column).
+    Json(serde_json::Error),
+    /// A document of another schema (or none): refuse rather than misread it.
+    Schema { found: Option<String> },
+    /// A number that is not finite, by its path in the document (e.g. `left.sigma.k1`).
+    NonFinite { path: String },
+}
+
+impl std::fmt::Display for DocumentError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DocumentError::Json(e) => write!(f, "{e}"),
+            DocumentError::Schema { found: Some(s) } => {
+                write!(f, "schema is {s:?}, expected {SCHEMA:?}")
+            }
+            DocumentError::Schema { found: None } => write!(f, "no \"schema\" string, expected {SCHEMA:?}"),
+            DocumentError::NonFinite { path } => write!(f, "{path}: expected a finite number"),
+        }
+    }
+}
+
+impl std::error::Error for DocumentError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            DocumentError::Json(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+impl From<serde_json::Error> for DocumentError {
+    fn from(e: serde_json::Error) -> Self {
+        DocumentError::Json(e)
+    }
+}
+
+impl Document {
+    /// One line, for JSON Lines output.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a Document always serialises")
+    }
+
+    pub fn to_json_pretty(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a Document always serialises")
+    }
+
+    pub fn from_json(s: &str) -> Result<Document, DocumentError> {
+        // The schema is checked before the fields, so a foreign document is reported as
+        // such and not as whatever field it happens to lack.
+        #[derive(Deserialize)]
+        struct SchemaOnly {
+            schema: Option<serde_json::Value>,
+        }
+        let found = serde_json::from_str::<SchemaOnly>(s)?.schema;
+        match found.as_ref().and_then(|v| v.as_str()) {
+            Some(SCHEMA) => {}
+            Some(other) => return Err(DocumentError::Schema { found: Some(other.to_string()) }),
+            None => return Err(DocumentError::Schema { found: found.map(|v| v.to_string()) }),
+        }
+        // The first parse gives errors with line and column; the second the exact values.
+        serde_json::from_str::<Document>(s)?;
+        let doc = Document::deserialize(exact_numbers(s)?)?;
+        doc.check_finite()?;
+        Ok(doc)
+    }
+
+    /// serde_json never yields a non-finite f64 today; this keeps the promise to readers
+    /// independent of that.
+    fn check_finite(&self) -> Result<(), DocumentError> {
+        let mut nums: Vec<(String, f64)> = vec![("t".into(), self.t)];
+        let mut push = |path: &str, v: &[f64]| {
+            let indexed = v.len() > 1;
+            for (i, &x) in v.iter().enumerate() {
+                nums.push((if indexed { format!("{path}[{i}]") } else { path.to_string() }, x));
+            }
+        };
+        for (name, c) in [("left", &self.left), ("right", &self.right)] {
+            for (prefix, p) in [(name.to_string(), c.params()), (format!("{name}.sigma"), c.sigma.params())] {
+                for (k, x) in [("f", p.f), ("cx", p.cx), ("cy", p.cy), ("k1", p.k1), ("k2", p.k2), ("k3", p.k3)] {
+                    push(&format!("{prefix}.{k}"), &[x]);
+                }
+            }
+        }
+        let st = &self.stereo;
+        push("stereo.baseline_m", &st.baseline_m);
+        push("stereo.rotation_right_to_left.quat_wxyz", &st.rotation_right_to_left.quat_wxyz);
+        push("stereo.rotation_right_to_left.rotvec_deg", &st.rotation_right_to_left.rotvec_deg);
+        push("stereo.sigma.baseline_m", &st.sigma.baseline_m);
+        push("stereo.sigma.rotvec_deg", &st.sigma.rotvec_deg);
+        if let Some(sy) = &self.system {
+            push("system.lever_arm_m", &sy.lever_arm_m);
+            push("system.scale", &[sy.scale]);
+            push("system.rotation_camera_to_body.quat_wxyz", &sy.rotation_camera_to_body.quat_wxyz);
+            push("system.rotation_camera_to_body.rotvec_deg", &sy.rotation_camera_to_body.rotvec_deg);
+            push("system.sigma.lever_arm_m", &sy.sigma.lever_arm_m);
+            push("system.sigma.scale", &[sy.sigma.scale]);
+            push("system.sigma.rotvec_deg", &sy.sigma.rotvec_deg);
+        }
+        match nums.into_iter().find(|(_, x)| !x.is_finite()) {
+            Some((path, _)) => Err(DocumentError::NonFinite { path }),
+            None => Ok(()),
+        }
+    }
+
+    /// Step 1's result as values; the nominals fix the internal (scaled) parametrisation.
+    pub fn stereo_calibration(&self, left: Nominal, right: Nominal) -> StereoCalibration {
+        let cam = |n: Nominal, c: &CameraDoc| RadialCamera::from_params(n.f0, n.cx0, n.cy0, &c.params());
+        StereoCalibration {
+            left: cam(left, &self.left),
+            right: cam(right, &self.right),
+            baseline: Vector3::from(self.stereo.baseline_m),
+            rot_rl: self.stereo.rotation_right_to_left.to_matrix(),
+        }
+    }
+
+    /// Step 2's result as values, when the document has one.
+    pub fn system_calibration(&self) -> Option<SystemCalibration> {
+        self.system.as_ref().map(|s| SystemCalibration {
+            lever_arm: Vector3::from(s.lever_arm_m),
+            rot_cb: s.rotation_camera_to_body.to_matrix(),
+            scale: s.scale,
+        })
+    }
+}
+
+/// `s` (valid JSON) as a value whose numbers are exactly those written. serde_json without
+/// its `float_roundtrip` feature may read a float one ulp off, which would break exact
+/// write→read round trips; so each number token is swapped for its ordinal, the text
+/// parsed, and the ordinals replaced by the tokens as read by Rust's exact `str::parse`.
+/// (With `float_roundtrip` enabled in Cargo.toml this could be `serde_json::from_str`.)
+fn exact_numbers(s: &str) -> Result<serde_json::Value, serde_json::Error> {
+    let mut text = String::with_capacity(s.len());
+    let mut tokens: Vec<&str> = Vec::new();
+    let (mut in_string, mut escaped) = (false, false);
+    let mut chars = s.char_indices().peekable();
+    while let Some((i, c)) = chars.next() {
+        if in_string {
+            (in_string, escaped) = (escaped || c != '"', !escaped && c == '\\');
+        } else if c == '-' || c.is_ascii_digit() {
+            let mut end = i + 1;
+            while let Some(&(j, d)) = chars.peek().filter(|(_, d)| d.is_ascii_digit() || "+-.eE".contains(*d)) {
+                end = j + d.len_utf8();
+                chars.next();
+            }
+            text += &tokens.len().to_string();
+            tokens.push(&s[i..end]);
+            continue;
+        } else {
+            in_string = c == '"';
+        }
+        text.push(c);
+    }
+    fn restore(v: &mut serde_json::Value, tokens: &[&str]) {
+        use serde_json::Value;
+        match v {
+            Value::Number(n) => {
+                let t = tokens[n.as_u64().expect("an ordinal") as usize];
+                *v = match (t.parse::<u64>(), t.parse::<i64>()) {
+                    (Ok(u), _) => Value::from(u),
+                    (_, Ok(i)) => Value::from(i),
+                    // non-finite only from overflow, which serde_json rejected before
+                    _ => t.parse::<f64>().ok().and_then(serde_json::Number::from_f64).map_or(Value::Null, Value::Number),
+                };
+            }
+            Value::Array(a) => a.iter_mut().for_each(|x| restore(x, tokens)),
+            Value::Object(o) => o.values_mut().for_each(|x| restore(x, tokens)),
+            _ => {}
+        }
+    }
+    let mut value = serde_json::from_str(&text)?;
+    restore(&mut value, &tokens);
+    Ok(value)
+}
+
+impl RotationDoc {
+    pub fn from_matrix(c: &Matrix3<f64>) -> Self {
+        RotationDoc { quat_wxyz: so3::to_quat_wxyz(c), rotvec_deg: so3::rotvec_deg(c) }
+    }
+
+    /// The quaternion is authoritative; `rotvec_deg` is for people.
+    pub fn to_matrix(&self) -> Matrix3<f64> {
+        so3::from_quat_wxyz(self.quat_wxyz)
+    }
+}
+
+impl CameraDoc {
+    /// `sigma` holds the 1σ of each parameter in the same (file) units.
+    pub fn new(p: &RadialParams, sigma: &RadialParams) -> Self {
+        CameraDoc {
+            f: p.f,
+            cx: p.cx,
+            cy: p.cy,
+            k1: p.k1,
+            k2: p.k2,
+            k3: p.k3,
+            sigma: CameraSigma { f: sigma.f, cx: sigma.cx, cy: sigma.cy, k1: sigma.k1, k2: sigma.k2, k3: sigma.k3 },
+        }
+    }
+
+    pub fn params(&self) -> RadialParams {
+        RadialParams { f: self.f, cx: self.cx, cy: self.cy, k1: self.k1, k2: self.k2, k3: self.k3 }
+    }
+}
+
+impl CameraSigma {
+    pub fn params(&self) -> RadialParams {
+        RadialParams { f: self.f, cx: self.cx, cy: self.cy, k1: self.k1, k2: self.k2, k3: self.k3 }
+    }
 }

@@ -1,9 +1,24 @@
 //! srecal: recursive stereo auto-calibration (scale restraint equations) and system
 //! calibration against a GPS/INS. The math core is pure and I/O-free.
 
-pub mod camera;
-pub mod so3;
 pub mod calib;
-pub mod metrics;
+pub mod camera;
+pub mod chi2;
 pub mod dataset;
 pub mod document;
+pub mod estimator;
+pub mod geodesy;
+pub mod layout;
+pub mod metrics;
+pub mod motion;
+pub mod pose;
+pub mod reprojection;
+pub mod sim;
+pub mod so3;
+pub mod sre;
+pub mod srif;
+pub mod state;
+pub mod tracks;
+pub mod health;
+pub mod offline;
+pub mod report;

@@ -1,3 +1,240 @@
-fn main() {
-    println!("Hello, world!");
+//! `srecal`: a thin command line over the library.
+
+use clap::{Parser, Subcommand, ValueEnum};
+use srecal::calib::paper_sre2;
+use srecal::dataset::Dataset;
+use srecal::document::Document;
+use srecal::estimator::Mode;
+use srecal::offline::{calibrate, config, nominal_calibration, PriorSigmas};
+use srecal::report::table;
+use srecal::sim::{simulate, Bump, SimOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "srecal", version, about = "Stereo camera auto-calibration with scale restraint equations (Gopaul, Wang & Hu 2016), recursive and in fixed memory")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    /// Null-space-projected reprojection residuals: all 5 constraints of a 4-view point, Gaussian noise (default)
+    Full,
+    /// The paper's two scale restraint equations per 4-view correspondence (Gauss–Helmert whitening)
+    Paper,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InitArg {
+    /// The paper's initialisation: corrections 0, nominal baseline, rotation 0
+    Nominal,
+    /// Start at the dataset's truth.json (a check of the estimator, not a use case)
+    Truth,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate the paper's set-up (Fig. 8) and calibrate it, printing estimate ± sigma, truth and the paper's SRE2 figures
+    Demo {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value_t = ModeArg::Full)]
+        mode: ModeArg,
+        #[arg(long, value_enum, default_value_t = InitArg::Nominal)]
+        init: InitArg,
+    },
+    /// Write a simulated dataset folder (conventions.md layout) with truth.json
+    Simulate {
+        /// Scenario; only the paper's simulation set-up exists
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output dataset folder (created)
+        #[arg(long)]
+        out: PathBuf,
+        /// Mean 4-view correspondences per epoch (the paper: ≈185 for SRE1, ≈850 for SRE2)
+        #[arg(long, default_value_t = 850)]
+        points: usize,
+        /// Pixel noise 1σ (px)
+        #[arg(long, default_value_t = 0.5)]
+        noise: f64,
+        /// Fraction of rows replaced by wrong matches
+        #[arg(long, default_value_t = 0.0)]
+        outliers: f64,
+        #[arg(long, default_value_t = 92)]
+        epochs: usize,
+        /// Epoch from which the stereo rotation is bumped (with --bump-deg)
+        #[arg(long)]
+        bump_epoch: Option<u32>,
+        /// The bump as a rotation vector in degrees: X,Y,Z
+        #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.1, 0.0, 0.0])]
+        bump_deg: Vec<f64>,
+    },
+    /// Run step 1 on a dataset folder and write calibration documents
+    Calibrate {
+        dataset: PathBuf,
+        #[arg(long, value_enum, default_value_t = ModeArg::Full)]
+        mode: ModeArg,
+        /// Write the final calibration document here
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write one calibration document per epoch here (JSON Lines)
+        #[arg(long)]
+        stream: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = InitArg::Nominal)]
+        init: InitArg,
+        /// TOML file with a [prior] table (f_px, c_px, k1, k2, k3, baseline_m, rot_deg: 1σ about nominal)
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("srecal: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+type Result<T> = std::result::Result<T, String>;
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Demo { seed, mode, init } => {
+            let ds = simulate(&SimOptions::paper(seed));
+            eprintln!("simulated the paper preset: seed {seed}, {} epochs, {} correspondences", ds.epochs.len(), ds.rows.len());
+            calibrate_dataset(&ds, mode, init, &PriorSigmas::default(), None, None)
+        }
+        Command::Simulate { preset, seed, out, points, noise, outliers, epochs, bump_epoch, bump_deg } => {
+            if preset != "paper" {
+                return Err(format!("unknown preset {preset:?}: the only preset is \"paper\""));
+            }
+            let o = SimOptions {
+                points_per_epoch: points,
+                pixel_sigma: noise,
+                outlier_fraction: outliers,
+                epochs,
+                bump: bump_epoch.map(|epoch| Bump { epoch, rotvec_deg: [bump_deg[0], bump_deg[1], bump_deg[2]] }),
+                ..SimOptions::paper(seed)
+            };
+            check_sim(&o)?;
+            let ds = simulate(&o);
+            ds.write(&out).map_err(|e| format!("cannot write the dataset to {}: {e}", out.display()))?;
+            eprintln!("wrote {}: {} epochs, {} correspondences", out.display(), ds.epochs.len(), ds.rows.len());
+            Ok(())
+        }
+        Command::Calibrate { dataset, mode, out, stream, init, config } => {
+            let ds = Dataset::read(&dataset).map_err(|e| e.to_string())?;
+            let prior = match config {
+                Some(p) => read_prior(&p)?,
+                None => PriorSigmas::default(),
+            };
+            calibrate_dataset(&ds, mode, init, &prior, out.as_deref(), stream.as_deref())
+        }
+    }
+}
+
+fn check_sim(o: &SimOptions) -> Result<()> {
+    if !(o.pixel_sigma >= 0.0 && o.pixel_sigma.is_finite()) {
+        return Err("--noise must be a finite number ≥ 0 (px)".into());
+    }
+    if !(0.0..=0.9).contains(&o.outlier_fraction) {
+        return Err("--outliers must be within 0..0.9".into());
+    }
+    if o.epochs < 2 || o.points_per_epoch == 0 {
+        return Err("--epochs must be ≥ 2 and --points ≥ 1".into());
+    }
+    Ok(())
+}
+
+fn read_prior(path: &Path) -> Result<PriorSigmas> {
+    #[derive(serde::Deserialize)]
+    struct File {
+        #[serde(default)]
+        prior: PriorSigmas,
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let f: File = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(f.prior)
+}
+
+fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSigmas, out: Option<&Path>, stream: Option<&Path>) -> Result<()> {
+    let mode = match mode {
+        ModeArg::Full => Mode::Full,
+        ModeArg::Paper => Mode::Paper,
+    };
+    let mut stream_file = match stream {
+        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(|e| format!("cannot create {}: {e}", p.display()))?)),
+        None => None,
+    };
+    let mut write_err = None;
+    let start = match (init, &ds.truth) {
+        (InitArg::Nominal, _) => nominal_calibration(ds),
+        (InitArg::Truth, Some(t)) => t.stereo_calibration(ds.info.left, ds.info.right),
+        (InitArg::Truth, None) => return Err("--init truth needs a truth.json in the dataset".into()),
+    };
+    let outcome = calibrate(ds, start, config(ds, mode, prior), |doc| {
+        if let Some(f) = stream_file.as_mut() {
+            if let Err(e) = writeln!(f, "{}", doc.to_json()) {
+                write_err.get_or_insert(e);
+            }
+        }
+    });
+    if let Some(e) = write_err {
+        return Err(format!("writing the stream failed: {e}"));
+    }
+    if let Some(mut f) = stream_file {
+        f.flush().map_err(|e| format!("writing the stream failed: {e}"))?;
+    }
+    if let Some(p) = out {
+        write_atomic(p, &outcome.last.to_json_pretty())?;
+    }
+    if std::env::var_os("SRECAL_EPOCHS").is_some() {
+        for r in &outcome.reports {
+            eprintln!("{:?}", r.stats);
+        }
+    }
+    let rejected: usize = outcome.reports.iter().map(|r| r.stats.rejected.iter().sum::<usize>()).sum();
+    let accepted: usize = outcome.reports.iter().map(|r| r.stats.accepted).sum();
+    let (chi2, dof) = outcome.reports.iter().fold((0.0, 0), |(c, d), r| (c + r.stats.chi2, d + r.stats.dof));
+    println!(
+        "mode {:?}: {} epochs in {:.3} s ({:.2} ms/epoch); measurements accepted {accepted}, rejected {rejected}; chi2/dof {:.3}; health {:?} {:?}",
+        mode,
+        ds.epochs.len(),
+        outcome.seconds,
+        1e3 * outcome.seconds / ds.epochs.len().max(1) as f64,
+        chi2 / dof.max(1) as f64,
+        outcome.last.health.state,
+        outcome.last.health.flags
+    );
+    let paper: Option<Document> = ds.truth.as_ref().map(|t| {
+        let mut p = t.clone();
+        let s = paper_sre2(ds.info.left);
+        srecal::report::with_calibration(&mut p, &s);
+        p
+    });
+    let nominal = (ds.info.left.camera(), ds.info.right.camera());
+    print!("{}", table(&outcome.last, ds.truth.as_ref(), paper.as_ref(), (ds.info.width, ds.info.height), nominal));
+    Ok(())
+}
+
+/// Write to a temporary file, fsync, rename over the target, fsync the directory.
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let err = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).map_err(err)?;
+    f.write_all(text.as_bytes()).map_err(err)?;
+    f.sync_all().map_err(err)?;
+    std::fs::rename(&tmp, path).map_err(err)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(err)?;
+    }
+    Ok(())
 }

@@ -10,9 +10,16 @@ pub fn exp(v: &Vector3<f64>) -> Matrix3<f64> {
     Rotation3::new(*v).into_inner()
 }
 
-/// Rotation vector of a rotation matrix (assumed orthonormal).
+/// Rotation vector of a rotation matrix (assumed orthonormal). Through the quaternion
+/// and atan2, so that tiny rotations (the error states) keep full relative precision.
 pub fn log(c: &Matrix3<f64>) -> Vector3<f64> {
-    Rotation3::from_matrix_unchecked(*c).scaled_axis()
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*c));
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
+    let n = v.norm();
+    if n < 1e-300 {
+        return Vector3::zeros();
+    }
+    v * (2.0 * n.atan2(w) / n)
 }
 
 /// Unit quaternion [w, x, y, z] with w ≥ 0 (the file convention).
@@ -36,7 +43,22 @@ pub fn from_rotvec_deg(v: [f64; 3]) -> Matrix3<f64> {
     exp(&Vector3::new(v[0], v[1], v[2]).map(f64::to_radians))
 }
 
-/// Re-orthonormalise after many small updates.
+/// Re-orthonormalise after a composition: rounding errors would otherwise grow
+/// geometrically through chains like C_k = C_k−1·C_k−2ᵀ·C_k−1.
 pub fn orthonormalize(c: &Matrix3<f64>) -> Matrix3<f64> {
     exp(&log(c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_inverts_exp_from_tiny_to_large_angles() {
+        for &a in &[1e-12, 1e-8, 1e-6, 1e-3, 0.5, 3.0] {
+            let v = Vector3::new(0.3, -0.5, 0.8).normalize() * a;
+            let back = log(&exp(&v));
+            assert!((back - v).norm() <= 1e-9 * a, "{a}: {back}");
+        }
+    }
 }

@@ -1,0 +1,65 @@
+//! Step-1 health: a pure function of the filter's own evidence. A consumer may apply a
+//! calibration only in `CALIBRATED`, so that state needs small sigmas AND residuals that
+//! agree with the noise model.
+
+use crate::document::{HealthDoc, HealthState};
+use crate::estimator::EpochStats;
+
+/// Limits for `CALIBRATED` (file units) and for the flags.
+#[derive(Clone, Copy, Debug)]
+pub struct HealthLimits {
+    pub max_sigma_f_px: f64,
+    pub max_sigma_c_px: f64,
+    pub max_sigma_rot_deg: f64,
+    /// χ²/dof of the accepted measurements above this means the model does not fit.
+    pub max_chi2_per_dof: f64,
+    pub min_accepted: usize,
+    pub max_reject_fraction: f64,
+}
+
+impl Default for HealthLimits {
+    fn default() -> Self {
+        HealthLimits {
+            max_sigma_f_px: 1.0,
+            max_sigma_c_px: 0.5,
+            max_sigma_rot_deg: 0.02,
+            max_chi2_per_dof: 1.5,
+            min_accepted: 20,
+            max_reject_fraction: 0.3,
+        }
+    }
+}
+
+/// Largest sigmas of the calibration, file units.
+#[derive(Clone, Copy, Debug)]
+pub struct SigmaSummary {
+    pub f_px: f64,
+    pub c_px: f64,
+    pub rot_deg: f64,
+}
+
+pub fn assess(stats: &EpochStats, sigma: &SigmaSummary, finite: bool, lim: &HealthLimits) -> HealthDoc {
+    let mut flags = Vec::new();
+    if !finite {
+        return HealthDoc { state: HealthState::Fault, flags: vec!["DIVERGED".into()] };
+    }
+    if stats.accepted < lim.min_accepted {
+        flags.push("LOW_FEATURES".to_string());
+    }
+    let rejected: usize = stats.rejected.iter().sum();
+    if stats.measurements > 0 && rejected as f64 > lim.max_reject_fraction * stats.measurements as f64 {
+        flags.push("OUTLIERS_HIGH".to_string());
+    }
+    let fits = stats.dof == 0 || stats.chi2 / (stats.dof as f64) < lim.max_chi2_per_dof;
+    let small = sigma.f_px < lim.max_sigma_f_px && sigma.c_px < lim.max_sigma_c_px && sigma.rot_deg < lim.max_sigma_rot_deg;
+    let state = if stats.epoch < 2 {
+        HealthState::Initialising
+    } else if small && fits && flags.is_empty() {
+        HealthState::Calibrated
+    } else if small && !flags.is_empty() {
+        HealthState::Degraded
+    } else {
+        HealthState::Converging
+    };
+    HealthDoc { state, flags }
+}

@@ -1,0 +1,248 @@
+//! `full` mode: the landmark-free track factor. The point is triangulated from its rays
+//! at the current estimate, its reprojection residuals are formed in pixels (so the
+//! noise stays Gaussian), and the point is projected out with the left null space of
+//! its Jacobian (as in MSCKF): 4m − 3 whitened rows for a track over m epochs.
+
+use crate::calib::StereoCalibration;
+use crate::camera::{CameraModel, NI};
+use crate::layout::{BASELINE, LEFT, N, POSE_DIM, RIGHT, ROT_RL};
+use crate::pose::{left_view, right_view, Pose, View};
+use crate::so3::skew;
+use crate::srif::{Block, MAX_ROWS};
+use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
+
+/// Why a measurement was not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reject {
+    /// Rays too close to parallel to fix the point.
+    Parallax,
+    /// A depth negative or outside the plausible range.
+    Depth,
+    /// The point is poorly determined or the solve failed (non-finite, singular).
+    Triangulation,
+    /// Whitened residual beyond the χ² gate.
+    Gate,
+}
+
+/// Geometric acceptance limits (datum units, radians).
+#[derive(Clone, Copy, Debug)]
+pub struct Geometry {
+    pub min_parallax: f64,
+    pub min_depth: f64,
+    pub max_depth: f64,
+    /// Largest point 1σ allowed, relative to its range.
+    pub max_rel_sigma: f64,
+}
+
+impl Default for Geometry {
+    fn default() -> Self {
+        Geometry { min_parallax: 0.2f64.to_radians(), min_depth: 1.0, max_depth: 200.0, max_rel_sigma: 0.05 }
+    }
+}
+
+/// Where the track's columns are: its first epoch's pose block (the others follow
+/// contiguously) and the calibration block. `fixed[j]` marks the datum pose.
+#[derive(Clone, Copy, Debug)]
+pub struct Columns<'a> {
+    pub pose0: usize,
+    pub fixed: &'a [bool],
+}
+
+/// The 2m views of a track: left then right camera of each epoch.
+fn views<C: CameraModel>(cal: &StereoCalibration<C>, poses: &[Pose], j: usize) -> [View; 2] {
+    [left_view(&poses[j]), right_view(&poses[j], cal)]
+}
+
+fn pixel(obs: &[f64; 4], cam: usize) -> Vector2<f64> {
+    Vector2::new(obs[2 * cam], obs[2 * cam + 1])
+}
+
+fn camera<C: CameraModel>(cal: &StereoCalibration<C>, cam: usize) -> &C {
+    if cam == 0 { &cal.left } else { &cal.right }
+}
+
+/// Triangulated point (n') and its reprojection χ² (whitened with `sigma` px).
+pub fn triangulate<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    poses: &[Pose],
+    obs: &[[f64; 4]],
+    sigma: f64,
+    geo: &Geometry,
+) -> Result<(Vector3<f64>, f64), Reject> {
+    // Linear midpoint of all rays, then Gauss–Newton on the pixel residuals.
+    let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
+    let mut dirs = [Vector3::zeros(); MAX_ROWS / 2];
+    let mut nd = 0;
+    for (j, o) in obs.iter().enumerate() {
+        for (cam, v) in views(cal, poses, j).iter().enumerate() {
+            let d = (v.rot * camera(cal, cam).unproject(&pixel(o, cam)).ray).normalize();
+            let p = Matrix3::identity() - d * d.transpose();
+            a += p;
+            b += p * v.centre;
+            dirs[nd] = d;
+            nd += 1;
+        }
+    }
+    let mut max_cos_par = 1.0f64;
+    for i in 0..nd {
+        for k in i + 1..nd {
+            max_cos_par = max_cos_par.min(dirs[i].dot(&dirs[k]));
+        }
+    }
+    if !(max_cos_par < geo.min_parallax.cos()) {
+        return Err(Reject::Parallax);
+    }
+    let mut point = a.cholesky().ok_or(Reject::Triangulation)?.solve(&b);
+    let mut chi2 = 0.0;
+    for iter in 0..8 {
+        let (mut h, mut g) = (Matrix3::zeros(), Vector3::zeros());
+        chi2 = 0.0;
+        for (j, o) in obs.iter().enumerate() {
+            for (cam, v) in views(cal, poses, j).iter().enumerate() {
+                let xc = v.rot.transpose() * (point - v.centre);
+                if !(xc.z > geo.min_depth && xc.z < geo.max_depth) {
+                    return Err(Reject::Depth);
+                }
+                let pr = camera(cal, cam).project(&xc).ok_or(Reject::Triangulation)?;
+                let jp = pr.d_point * v.rot.transpose();
+                let e = pixel(o, cam) - pr.pixel;
+                h += jp.transpose() * jp;
+                g += jp.transpose() * e;
+                chi2 += e.norm_squared();
+            }
+        }
+        let hc = h.cholesky().ok_or(Reject::Triangulation)?;
+        if iter == 0 || iter == 7 {
+            // poorly determined point: its largest 1σ against its range
+            let cov = hc.inverse() * (sigma * sigma);
+            let worst = cov.symmetric_eigenvalues().max().sqrt();
+            let range = (point - poses[0].pos).norm();
+            if !(worst < geo.max_rel_sigma * range) {
+                return Err(Reject::Triangulation);
+            }
+        }
+        let step = hc.solve(&g);
+        point += step;
+        if !point.iter().all(|x| x.is_finite()) {
+            return Err(Reject::Triangulation);
+        }
+        if step.norm() < 1e-9 * (1.0 + point.norm()) {
+            break;
+        }
+    }
+    Ok((point, chi2 / (sigma * sigma)))
+}
+
+/// Raw (not yet projected) rows of a track at a given point: for each view, the pixel
+/// residual e = z − π(x, P) in rows [H_x | e] of `block` (cost ‖H_x·δ − e‖²) and H_P
+/// in `hp`. Returns the number of rows (4m).
+pub fn residuals<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    poses: &[Pose],
+    obs: &[[f64; 4]],
+    point: &Vector3<f64>,
+    cols: &Columns,
+    block: &mut Block,
+    hp: &mut SMatrix<f64, MAX_ROWS, 3>,
+) -> Result<usize, Reject> {
+    let rows = 4 * obs.len();
+    block.rows_mut(0, rows).fill(0.0);
+    for (j, o) in obs.iter().enumerate() {
+        let pc = cols.pose0 + j * POSE_DIM;
+        let y = poses[j].rot.transpose() * (point - poses[j].pos);
+        for cam in 0..2 {
+            let row = 4 * j + 2 * cam;
+            let (xc, dxc_dth, dxc_dx, dxc_dp) = if cam == 0 {
+                (y, skew(&y), -poses[j].rot.transpose(), poses[j].rot.transpose())
+            } else {
+                let rt = cal.rot_rl.transpose();
+                (rt * (y - cal.baseline), rt * skew(&y), -rt * poses[j].rot.transpose(), rt * poses[j].rot.transpose())
+            };
+            let pr = camera(cal, cam).project(&xc).ok_or(Reject::Depth)?;
+            let e = pixel(o, cam) - pr.pixel;
+            let jp = pr.d_point;
+            if !cols.fixed[j] {
+                block.fixed_view_mut::<2, 3>(row, pc).copy_from(&(jp * dxc_dth));
+                block.fixed_view_mut::<2, 3>(row, pc + 3).copy_from(&(jp * dxc_dx));
+            }
+            let cc = if cam == 0 { LEFT } else { RIGHT };
+            block.fixed_view_mut::<2, NI>(row, cc).copy_from(&pr.d_param);
+            if cam == 1 {
+                let rt = cal.rot_rl.transpose();
+                let db = -jp * rt;
+                block.fixed_view_mut::<2, 2>(row, BASELINE).copy_from(&db.fixed_columns::<2>(1));
+                block.fixed_view_mut::<2, 3>(row, ROT_RL).copy_from(&(jp * skew(&xc)));
+            }
+            block[(row, N)] = e.x;
+            block[(row + 1, N)] = e.y;
+            hp.fixed_view_mut::<2, 3>(row, 0).copy_from(&(jp * dxc_dp));
+        }
+    }
+    Ok(rows)
+}
+
+/// Apply the left null space of H_P to rows `0..rows` of `block` (columns `pose0..`
+/// onwards, the only non-zero ones), leaving `rows − 3` rows at the top, whitened by
+/// 1/σ. Returns the number of rows and their χ².
+pub fn project_out(
+    block: &mut Block,
+    hp: &mut SMatrix<f64, MAX_ROWS, 3>,
+    rows: usize,
+    pose0: usize,
+    sigma: f64,
+) -> (usize, f64) {
+    for c in 0..3 {
+        let mut norm2 = 0.0;
+        for i in c..rows {
+            norm2 += hp[(i, c)] * hp[(i, c)];
+        }
+        let a = hp[(c, c)];
+        let norm = norm2.sqrt();
+        let alpha = if a > 0.0 { -norm } else { norm };
+        let v0 = a - alpha;
+        let vnorm2 = norm2 - a * a + v0 * v0;
+        if vnorm2 == 0.0 {
+            continue;
+        }
+        let beta = 2.0 / vnorm2;
+        let v = |i: usize, hp: &SMatrix<f64, MAX_ROWS, 3>| if i == c { v0 } else { hp[(i, c)] };
+        for l in c + 1..3 {
+            let mut s = 0.0;
+            for i in c..rows {
+                s += v(i, hp) * hp[(i, l)];
+            }
+            s *= beta;
+            for i in c..rows {
+                let vi = v(i, hp);
+                hp[(i, l)] -= s * vi;
+            }
+        }
+        for l in pose0..=N {
+            let mut s = 0.0;
+            for i in c..rows {
+                s += v(i, hp) * block[(i, l)];
+            }
+            if s == 0.0 {
+                continue;
+            }
+            s *= beta;
+            for i in c..rows {
+                let vi = v(i, hp);
+                block[(i, l)] -= s * vi;
+            }
+        }
+        hp[(c, c)] = alpha;
+        for i in c + 1..rows {
+            hp[(i, c)] = 0.0;
+        }
+    }
+    let out = rows - 3;
+    let mut chi2 = 0.0;
+    for i in 0..out {
+        for l in pose0..=N {
+            block[(i, l)] = block[(i + 3, l)] / sigma;
+        }
+        chi2 += block[(i, N)] * block[(i, N)];
+    }
+    (out, chi2)
+}

@@ -1,0 +1,151 @@
+//! `paper` mode: the two scale restraint equations of a 4-view correspondence
+//! (conventions.md, the paper's Eq. 6 and 8), implicit in the 8 pixels and whitened
+//! with B·Σ_z·Bᵀ (Gauss–Helmert).
+//!
+//! λ_b(a) = ((O_a − O_b)·(a×(a×b))) / (b·(a×(a×b))) is the depth along the common ray b
+//! of its closest point to ray a. SRE-1: b = L_k, a = R_k, c = L_k−1; SRE-2: b = R_k−1,
+//! a = L_k−1, c = R_k; each h = λ_b(a) − λ_b(c).
+
+use crate::calib::StereoCalibration;
+use crate::camera::{CameraModel, NI};
+use crate::pose::Pose;
+use crate::reprojection::{Geometry, Reject};
+use crate::so3::skew;
+use nalgebra::{Cholesky, Matrix2, Matrix3, RowVector3, SMatrix, Vector2, Vector3};
+
+/// Local columns: pose k−1 (θ, X), pose k (θ, X), then the calibration block in
+/// `layout` order.
+pub const LOCAL: usize = 12 + 2 * NI + 5;
+const P_PREV: usize = 0;
+const P_CUR: usize = 6;
+const CAL: usize = 12;
+pub type Jac3 = SMatrix<f64, 3, LOCAL>;
+
+/// A vector in n' with its Jacobians with respect to the local state and the 8 pixels.
+struct Vec3J {
+    v: Vector3<f64>,
+    dx: Jac3,
+    dz: SMatrix<f64, 3, 8>,
+}
+
+/// The whitened, linearised pair of SREs of one correspondence.
+pub struct SreRows {
+    /// Rows [J | −h] after whitening: cost ‖J·δ + h‖².
+    pub rows: SMatrix<f64, 2, { LOCAL + 1 }>,
+    pub chi2: f64,
+    /// Raw residuals and their Jacobians (for tests and diagnostics).
+    pub h: Vector2<f64>,
+    pub j: SMatrix<f64, 2, LOCAL>,
+    pub b: SMatrix<f64, 2, 8>,
+}
+
+/// Depth of the closest point along b to ray a, with gradients w.r.t. a, b, d = O_a − O_b.
+fn lambda(a: &Vector3<f64>, b: &Vector3<f64>, d: &Vector3<f64>) -> (f64, [RowVector3<f64>; 3]) {
+    let (ab, aa, bb) = (a.dot(b), a.dot(a), b.dot(b));
+    let w = a * ab - b * aa;
+    let num = d.dot(&w);
+    let den = ab * ab - aa * bb;
+    let lam = num / den;
+    let dn_da = (d * ab + b * d.dot(a) - a * (2.0 * d.dot(b))).transpose();
+    let dn_db = (a * d.dot(a) - d * aa).transpose();
+    let dd_da = (b * (2.0 * ab) - a * (2.0 * bb)).transpose();
+    let dd_db = (a * (2.0 * ab) - b * (2.0 * aa)).transpose();
+    ((lam), [(dn_da - dd_da * lam) / den, (dn_db - dd_db * lam) / den, w.transpose() / den])
+}
+
+fn angle(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    a.cross(b).norm().atan2(a.dot(b))
+}
+
+/// Rays and centres of the four views, in the order L_k−1, R_k−1, L_k, R_k.
+fn views<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    prev: &Pose,
+    cur: &Pose,
+    zcur: &[f64; 4],
+    zprev: &[f64; 4],
+) -> ([Vec3J; 4], [Vec3J; 4]) {
+    let mut rays: [Vec3J; 4] = std::array::from_fn(|_| Vec3J { v: Vector3::zeros(), dx: Jac3::zeros(), dz: SMatrix::zeros() });
+    let mut centres: [Vec3J; 4] = std::array::from_fn(|_| Vec3J { v: Vector3::zeros(), dx: Jac3::zeros(), dz: SMatrix::zeros() });
+    for v in 0..4 {
+        let (pose, pc, z, zc) = if v < 2 { (prev, P_PREV, zprev, 4) } else { (cur, P_CUR, zcur, 0) };
+        let right = v % 2 == 1;
+        let cam = if right { &cal.right } else { &cal.left };
+        let zi = zc + if right { 2 } else { 0 };
+        let un = cam.unproject(&Vector2::new(z[if right { 2 } else { 0 }], z[if right { 3 } else { 1 }]));
+        let c_cam: Matrix3<f64> = if right { pose.rot * cal.rot_rl } else { pose.rot };
+        let ray = &mut rays[v];
+        ray.v = c_cam * un.ray;
+        ray.dx.fixed_view_mut::<3, 3>(0, pc).copy_from(&(-pose.rot * skew(&(pose.rot.transpose() * ray.v))));
+        let pcol = CAL + if right { NI } else { 0 };
+        ray.dx.fixed_view_mut::<3, NI>(0, pcol).copy_from(&(c_cam * un.d_param));
+        ray.dz.fixed_view_mut::<3, 2>(0, zi).copy_from(&(c_cam * un.d_pixel));
+        let o = &mut centres[v];
+        o.v = pose.pos;
+        o.dx.fixed_view_mut::<3, 3>(0, pc + 3).copy_from(&Matrix3::identity());
+        if right {
+            ray.dx.fixed_view_mut::<3, 3>(0, CAL + 2 * NI + 2).copy_from(&(-c_cam * skew(&un.ray)));
+            o.v += pose.rot * cal.baseline;
+            o.dx.fixed_view_mut::<3, 3>(0, pc).copy_from(&(-pose.rot * skew(&cal.baseline)));
+            o.dx.fixed_view_mut::<3, 1>(0, CAL + 2 * NI).copy_from(&pose.rot.column(1));
+            o.dx.fixed_view_mut::<3, 1>(0, CAL + 2 * NI + 1).copy_from(&pose.rot.column(2));
+        }
+    }
+    (rays, centres)
+}
+
+/// λ_b(a) with O_a − O_b, as value and 1×(LOCAL) / 1×8 gradients.
+fn lambda_j(rays: &[Vec3J; 4], cen: &[Vec3J; 4], a: usize, b: usize) -> (f64, SMatrix<f64, 1, LOCAL>, SMatrix<f64, 1, 8>) {
+    let d = cen[a].v - cen[b].v;
+    let (lam, g) = lambda(&rays[a].v, &rays[b].v, &d);
+    let dx = g[0] * rays[a].dx + g[1] * rays[b].dx + g[2] * (cen[a].dx - cen[b].dx);
+    let dz = g[0] * rays[a].dz + g[1] * rays[b].dz;
+    (lam, dx, dz)
+}
+
+/// The two SREs of one correspondence, whitened. `sigma`: pixel noise (px).
+pub fn sre_rows<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    prev: &Pose,
+    cur: &Pose,
+    zcur: &[f64; 4],
+    zprev: &[f64; 4],
+    sigma: f64,
+    geo: &Geometry,
+) -> Result<SreRows, Reject> {
+    const LP: usize = 0;
+    const RP: usize = 1;
+    const LC: usize = 2;
+    const RC: usize = 3;
+    let (rays, cen) = views(cal, prev, cur, zcur, zprev);
+    // SRE-1 (b = L_k: a = R_k, c = L_k−1), SRE-2 (b = R_k−1: a = L_k−1, c = R_k)
+    let triples = [(RC, LC, LP), (LP, RP, RC)];
+    let (mut h, mut j, mut bm) = (Vector2::zeros(), SMatrix::<f64, 2, LOCAL>::zeros(), SMatrix::<f64, 2, 8>::zeros());
+    for (i, &(a, b, c)) in triples.iter().enumerate() {
+        if angle(&rays[a].v, &rays[b].v) < geo.min_parallax || angle(&rays[c].v, &rays[b].v) < geo.min_parallax {
+            return Err(Reject::Parallax);
+        }
+        let (la, ja, za) = lambda_j(&rays, &cen, a, b);
+        let (lc, jc, zc) = lambda_j(&rays, &cen, c, b);
+        let scale = rays[b].v.norm();
+        for l in [la, lc] {
+            if !(l * scale > geo.min_depth && l * scale < geo.max_depth) {
+                return Err(Reject::Depth);
+            }
+        }
+        h[i] = la - lc;
+        j.set_row(i, &(ja - jc));
+        bm.set_row(i, &(za - zc));
+    }
+    let s: Matrix2<f64> = bm * bm.transpose() * (sigma * sigma);
+    let chol = Cholesky::new(s).ok_or(Reject::Triangulation)?;
+    let l_inv = chol.l().try_inverse().ok_or(Reject::Triangulation)?;
+    let mut rows = SMatrix::<f64, 2, { LOCAL + 1 }>::zeros();
+    rows.fixed_view_mut::<2, LOCAL>(0, 0).copy_from(&(l_inv * j));
+    rows.set_column(LOCAL, &(-(l_inv * h)));
+    let chi2 = (l_inv * h).norm_squared();
+    if !chi2.is_finite() {
+        return Err(Reject::Triangulation);
+    }
+    Ok(SreRows { rows, chi2, h, j, b: bm })
+}

@@ -1,0 +1,247 @@
+//! Square-root information filter core over the fixed layout of [`crate::layout`].
+//!
+//! The factor is an upper-triangular R with right-hand side z (stored augmented,
+//! `[R | z]`), representing the cost ‖R·δ − z‖² in the error state δ about the current
+//! estimate. Rows enter by Householder triangularisation; nothing here allocates.
+
+use crate::layout::{CALIB, CALIB_DIM, N, NA, POSE_DIM, WINDOW};
+use nalgebra::{SMatrix, SVector};
+
+pub type Factor = SMatrix<f64, N, NA>;
+pub type StateVec = SVector<f64, N>;
+
+/// Most measurement rows one block may carry (a track of WINDOW epochs: 4·W − 3).
+pub const MAX_ROWS: usize = 4 * WINDOW;
+pub type Block = SMatrix<f64, MAX_ROWS, NA>;
+
+#[derive(Clone)]
+pub struct Srif {
+    pub r: Box<Factor>,
+}
+
+impl Srif {
+    /// Independent prior with the given 1σ per state (δ = 0 at the prior mean).
+    pub fn from_sigmas(sigma: &StateVec) -> Srif {
+        let mut r = Box::new(Factor::zeros());
+        for i in 0..N {
+            r[(i, i)] = 1.0 / sigma[i];
+        }
+        Srif { r }
+    }
+
+    pub fn copy_from(&mut self, other: &Srif) {
+        self.r.copy_from(&other.r);
+    }
+
+    /// Merge rows `0..m` of `block` (cost ‖A·δ − b‖², b in column N). Columns before
+    /// `first_col` must be zero in those rows. The block is destroyed.
+    pub fn merge(&mut self, block: &mut Block, m: usize, first_col: usize) {
+        let r = &mut *self.r;
+        for j in first_col..N {
+            let mut sigma = 0.0;
+            for i in 0..m {
+                sigma += block[(i, j)] * block[(i, j)];
+            }
+            if sigma == 0.0 {
+                continue;
+            }
+            let a = r[(j, j)];
+            let norm = (a * a + sigma).sqrt();
+            let alpha = if a > 0.0 { -norm } else { norm };
+            let v0 = a - alpha;
+            let beta = 2.0 / (v0 * v0 + sigma);
+            for l in j + 1..NA {
+                let mut s = v0 * r[(j, l)];
+                for i in 0..m {
+                    s += block[(i, j)] * block[(i, l)];
+                }
+                s *= beta;
+                r[(j, l)] -= s * v0;
+                for i in 0..m {
+                    block[(i, l)] -= s * block[(i, j)];
+                }
+            }
+            r[(j, j)] = alpha;
+            for i in 0..m {
+                block[(i, j)] = 0.0;
+            }
+        }
+    }
+
+    /// δ minimising the cost (back substitution; R is never singular: unused slots keep
+    /// their identity prior).
+    pub fn solve(&self) -> StateVec {
+        let r = &*self.r;
+        let mut x = StateVec::zeros();
+        for i in (0..N).rev() {
+            let mut s = r[(i, N)];
+            for j in i + 1..N {
+                s -= r[(i, j)] * x[j];
+            }
+            x[i] = s / r[(i, i)];
+        }
+        x
+    }
+
+    /// The remaining cost ‖z‖² is dropped: after a solve the estimate moved to the minimum.
+    pub fn recentre(&mut self) {
+        self.r.column_mut(N).fill(0.0);
+    }
+
+    /// Set z = −R·e, i.e. the prior cost of the current linearisation point when it is
+    /// `e` away (⊟) from where this factor was centred.
+    pub fn shift(&mut self, e: &StateVec) {
+        let r = &mut *self.r;
+        for i in 0..N {
+            let mut s = 0.0;
+            for j in i..N {
+                s += r[(i, j)] * e[j];
+            }
+            r[(i, N)] = -s;
+        }
+    }
+
+    /// Give the unused slot `slot` the prior of a new pose (its block is still the
+    /// untouched identity of an unused slot).
+    pub fn open_slot(&mut self, slot: usize, sigma: &[f64; POSE_DIM]) {
+        for k in 0..POSE_DIM {
+            let c = slot * POSE_DIM + k;
+            self.r[(c, c)] = 1.0 / sigma[k];
+        }
+    }
+
+    /// Marginalise pose slot 0 and open an empty newest slot with the given prior sigmas:
+    /// dropping the leading block of R is exact marginalisation because it is triangular
+    /// and z = 0 (called only after a solve).
+    pub fn slide(&mut self, new_slot_sigma: &[f64; POSE_DIM]) {
+        let r = &mut *self.r;
+        let pn = CALIB - POSE_DIM; // first column of the new newest slot
+        for i in 0..pn {
+            for c in i..pn {
+                r[(i, c)] = r[(i + POSE_DIM, c + POSE_DIM)];
+            }
+            for c in CALIB..NA {
+                r[(i, c)] = r[(i + POSE_DIM, c)];
+            }
+        }
+        for i in pn..CALIB {
+            for c in 0..NA {
+                r[(i, c)] = 0.0;
+            }
+            r[(i, i)] = 1.0 / new_slot_sigma[i - pn];
+        }
+        for i in 0..N {
+            for c in pn..CALIB {
+                if i != c {
+                    r[(i, c)] = 0.0;
+                }
+            }
+        }
+    }
+
+    /// Marginal covariance of the calibration block: (R_cc^T R_cc)^-1 from the trailing block.
+    pub fn calib_covariance(&self) -> SMatrix<f64, CALIB_DIM, CALIB_DIM> {
+        let rcc: SMatrix<f64, CALIB_DIM, CALIB_DIM> = self.r.fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB).into();
+        let inv = rcc.try_inverse().unwrap_or_else(|| SMatrix::from_element(f64::NAN));
+        inv * inv.transpose()
+    }
+
+    /// Marginal covariance of the 6 states at `col` (columns of R^-1 by back substitution).
+    pub fn block_covariance(&self, col: usize) -> SMatrix<f64, POSE_DIM, POSE_DIM> {
+        let r = &*self.r;
+        // rows i of R^-T ... we need S = R^-1; cov = S S^T; block rows col..col+6 of S.
+        // Solve R^T Y = E (E = unit columns col..col+6): Y = R^-T E, cov_block = Y^T Y.
+        let mut y = SMatrix::<f64, N, POSE_DIM>::zeros();
+        for k in 0..POSE_DIM {
+            for i in 0..N {
+                let mut s = if i == col + k { 1.0 } else { 0.0 };
+                for j in 0..i {
+                    s -= r[(j, i)] * y[(j, k)];
+                }
+                y[(i, k)] = s / r[(i, i)];
+            }
+        }
+        y.transpose() * y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+    use rand::{Rng, SeedableRng};
+
+    /// Merging random rows equals the normal-equation solution of the stacked system.
+    #[test]
+    fn merge_matches_normal_equations() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let sig = StateVec::from_fn(|i, _| 0.5 + i as f64 * 0.01);
+        let mut f = Srif::from_sigmas(&sig);
+        let mut info = DMatrix::<f64>::zeros(N, N);
+        let mut rhs = DMatrix::<f64>::zeros(N, 1);
+        for i in 0..N {
+            info[(i, i)] = 1.0 / (sig[i] * sig[i]);
+        }
+        for _ in 0..20 {
+            let first = rng.gen_range(0..N);
+            let m = rng.gen_range(1..MAX_ROWS);
+            let mut b = Block::zeros();
+            for i in 0..m {
+                for c in first..NA {
+                    b[(i, c)] = rng.gen_range(-1.0..1.0);
+                }
+                for c in 0..N {
+                    for d in 0..N {
+                        info[(c, d)] += b[(i, c)] * b[(i, d)];
+                    }
+                    rhs[c] += b[(i, c)] * b[(i, N)];
+                }
+            }
+            f.merge(&mut b, m, first);
+        }
+        let x = info.clone().cholesky().unwrap().solve(&rhs);
+        let y = f.solve();
+        for i in 0..N {
+            assert!((x[i] - y[i]).abs() < 1e-9 * (1.0 + x[i].abs()));
+        }
+        let r: DMatrix<f64> = DMatrix::from_fn(N, N, |i, j| f.r[(i, j)]);
+        assert!((r.transpose() * &r - &info).norm() < 1e-9 * info.norm());
+        let cov = info.try_inverse().unwrap();
+        let cc = f.calib_covariance();
+        let bc = f.block_covariance(6);
+        for i in 0..CALIB_DIM {
+            assert!((cc[(i, i)] - cov[(CALIB + i, CALIB + i)]).abs() < 1e-9 * cov[(CALIB + i, CALIB + i)]);
+        }
+        for i in 0..POSE_DIM {
+            assert!((bc[(i, i)] - cov[(6 + i, 6 + i)]).abs() < 1e-9 * cov[(6 + i, 6 + i)]);
+        }
+    }
+
+    /// Sliding equals the Schur complement (marginal) of the leading pose block.
+    #[test]
+    fn slide_is_marginalisation() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let mut f = Srif::from_sigmas(&StateVec::from_element(1.0));
+        let mut b = Block::zeros();
+        for i in 0..MAX_ROWS {
+            for c in 0..N {
+                b[(i, c)] = rng.gen_range(-1.0..1.0);
+            }
+        }
+        f.merge(&mut b, MAX_ROWS, 0);
+        let full: DMatrix<f64> = DMatrix::from_fn(N, N, |i, j| f.r[(i, j)]);
+        let cov = (full.transpose() * &full).try_inverse().unwrap();
+        f.slide(&[2.0; POSE_DIM]);
+        let r: DMatrix<f64> = DMatrix::from_fn(N, N, |i, j| f.r[(i, j)]);
+        let cov2 = (r.transpose() * &r).try_inverse().unwrap();
+        // old slot s+1 is new slot s; calibration stays put
+        for i in 0..CALIB - POSE_DIM {
+            assert!((cov2[(i, i)] - cov[(i + 6, i + 6)]).abs() < 1e-9 * cov[(i + 6, i + 6)]);
+        }
+        for i in CALIB..N {
+            assert!((cov2[(i, i)] - cov[(i, i)]).abs() < 1e-9 * cov[(i, i)]);
+        }
+        let pn = CALIB - POSE_DIM;
+        assert!((cov2[(pn, pn)] - 4.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,74 @@
+//! The estimate that goes with the square-root factor: calibration and the window of
+//! epoch poses, with the ⊞/⊟ of the error state laid out by [`crate::layout`].
+
+use crate::calib::StereoCalibration;
+use crate::camera::{CameraModel, Intrinsics, NI};
+use crate::layout::{pose, BASELINE, LEFT, RIGHT, ROT_RL, WINDOW};
+use crate::pose::Pose;
+use crate::so3;
+use crate::srif::StateVec;
+use nalgebra::Vector3;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Slot {
+    pub epoch: u32,
+    pub pose: Pose,
+    /// The datum pose (epoch 1 of the run): never moved, its columns never touched.
+    pub fixed: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct State<C: CameraModel> {
+    pub cal: StereoCalibration<C>,
+    /// Oldest first; `slots[i]` lives in the columns of `layout::pose(i)`.
+    pub slots: heapless::Vec<Slot, WINDOW>,
+}
+
+impl<C: CameraModel> State<C> {
+    pub fn new(cal: StereoCalibration<C>) -> Self {
+        State { cal, slots: heapless::Vec::new() }
+    }
+
+    pub fn slot_of(&self, epoch: u32) -> Option<usize> {
+        let first = self.slots.first()?.epoch;
+        let i = epoch.checked_sub(first)? as usize;
+        (i < self.slots.len() && self.slots[i].epoch == epoch).then_some(i)
+    }
+
+    /// x ← x ⊞ δ.
+    pub fn retract(&mut self, d: &StateVec) {
+        for (i, s) in self.slots.iter_mut().enumerate() {
+            if s.fixed {
+                continue;
+            }
+            let c = pose(i);
+            s.pose.rot = so3::orthonormalize(&(s.pose.rot * so3::exp(&d.fixed_rows::<3>(c).into())));
+            s.pose.pos += d.fixed_rows::<3>(c + 3);
+        }
+        self.cal.left.retract(&d.fixed_rows::<NI>(LEFT).into());
+        self.cal.right.retract(&d.fixed_rows::<NI>(RIGHT).into());
+        self.cal.baseline.y += d[BASELINE];
+        self.cal.baseline.z += d[BASELINE + 1];
+        self.cal.rot_rl = so3::orthonormalize(&(self.cal.rot_rl * so3::exp(&d.fixed_rows::<3>(ROT_RL).into())));
+    }
+
+    /// self ⊟ other (same slots).
+    pub fn minus(&self, other: &Self) -> StateVec {
+        let mut d = StateVec::zeros();
+        for (i, (a, b)) in self.slots.iter().zip(other.slots.iter()).enumerate() {
+            let c = pose(i);
+            d.fixed_rows_mut::<3>(c).copy_from(&so3::log(&(b.pose.rot.transpose() * a.pose.rot)));
+            d.fixed_rows_mut::<3>(c + 3).copy_from(&(a.pose.pos - b.pose.pos));
+        }
+        let dl: Intrinsics = self.cal.left.params() - other.cal.left.params();
+        let dr: Intrinsics = self.cal.right.params() - other.cal.right.params();
+        d.fixed_rows_mut::<NI>(LEFT).copy_from(&dl);
+        d.fixed_rows_mut::<NI>(RIGHT).copy_from(&dr);
+        let db: Vector3<f64> = self.cal.baseline - other.cal.baseline;
+        d[BASELINE] = db.y;
+        d[BASELINE + 1] = db.z;
+        let dr = so3::log(&(other.cal.rot_rl.transpose() * self.cal.rot_rl));
+        d.fixed_rows_mut::<3>(ROT_RL).copy_from(&dr);
+        d
+    }
+}

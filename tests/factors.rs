@@ -1,0 +1,142 @@
+//! Measurement models alone: zero residual at the truth on noise-free data, and every
+//! analytic Jacobian against central finite differences.
+
+use nalgebra::{SMatrix, Vector2, Vector3};
+use srecal::calib::{paper_truth, Nominal};
+use srecal::layout::{pose, CALIB, N, WINDOW};
+use srecal::pose::{left_view, right_view, Pose};
+use srecal::reprojection::{residuals, triangulate, Columns, Geometry};
+use srecal::so3;
+use srecal::sre::{sre_rows, LOCAL};
+use srecal::srif::{Block, StateVec, MAX_ROWS};
+use srecal::state::{Slot, State};
+use srecal::camera::{CameraModel, RadialCamera};
+
+const NOM: Nominal = Nominal { f0: 686.2, cx0: 319.5, cy0: 239.5 };
+
+fn state(n: usize) -> State<RadialCamera> {
+    let mut s = State::new(paper_truth(NOM));
+    for k in 0..n {
+        let t = k as f64;
+        let rot = so3::exp(&Vector3::new(0.01 * t, 0.05 * t, -0.02 * t));
+        let pos = Vector3::new(0.3 * t, -0.05 * t, 2.0 * t);
+        s.slots.push(Slot { epoch: k as u32, pose: Pose { rot, pos }, fixed: k == 0 }).unwrap();
+    }
+    s
+}
+
+fn observe(s: &State<RadialCamera>, p: &Vector3<f64>, k: usize) -> [f64; 4] {
+    let c = &s.cal;
+    let l = left_view(&s.slots[k].pose);
+    let r = right_view(&s.slots[k].pose, c);
+    let ul = c.left.project(&(l.rot.transpose() * (p - l.centre))).unwrap().pixel;
+    let ur = c.right.project(&(r.rot.transpose() * (p - r.centre))).unwrap().pixel;
+    [ul.x, ul.y, ur.x, ur.y]
+}
+
+fn points() -> Vec<Vector3<f64>> {
+    vec![Vector3::new(-3.0, 3.0, 24.0), Vector3::new(6.0, -3.0, 22.0), Vector3::new(0.5, 0.2, 25.0), Vector3::new(-2.5, -3.0, 20.0)]
+}
+
+fn unit(c: usize, h: f64) -> StateVec {
+    let mut d = StateVec::zeros();
+    d[c] = h;
+    d
+}
+
+/// Global column of local SRE column `l` for poses in slots 1 (k−1) and 2 (k).
+fn sre_global(l: usize) -> usize {
+    if l < 6 { pose(1) + l } else if l < 12 { pose(2) + l - 6 } else { CALIB + l - 12 }
+}
+
+#[test]
+fn sre_is_zero_at_truth_and_jacobians_match() {
+    let s = state(3);
+    let geo = Geometry::default();
+    for p in points() {
+        let (zp, zc) = (observe(&s, &p, 1), observe(&s, &p, 2));
+        let r = sre_rows(&s.cal, &s.slots[1].pose, &s.slots[2].pose, &zc, &zp, 0.5, &geo).unwrap();
+        assert!(r.h.norm() < 1e-9 * 20.0, "h = {}", r.h);
+        for l in 0..LOCAL {
+            let h = 1e-4;
+            let eval = |d: f64| {
+                let mut s2 = s.clone();
+                s2.retract(&unit(sre_global(l), d));
+                sre_rows(&s2.cal, &s2.slots[1].pose, &s2.slots[2].pose, &zc, &zp, 0.5, &geo).unwrap().h
+            };
+            let fd = (eval(h) - eval(-h)) / (2.0 * h);
+            let an = r.j.column(l);
+            assert!((fd - an).norm() < 1e-5 * (1.0 + fd.norm()), "col {l}: fd {fd} an {an}");
+        }
+        for z in 0..8 {
+            let h = 1e-5;
+            let eval = |d: f64| {
+                let (mut a, mut b) = (zc, zp);
+                if z < 4 { a[z] += d } else { b[z - 4] += d }
+                sre_rows(&s.cal, &s.slots[1].pose, &s.slots[2].pose, &a, &b, 0.5, &geo).unwrap().h
+            };
+            let fd = (eval(h) - eval(-h)) / (2.0 * h);
+            assert!((fd - r.b.column(z)).norm() < 1e-6 * (1.0 + fd.norm()), "pixel {z}");
+        }
+    }
+}
+
+#[test]
+fn reprojection_is_zero_at_truth_and_jacobians_match() {
+    let s = state(4);
+    let geo = Geometry::default();
+    let fixed = [true, false, false, false];
+    let cols = Columns { pose0: pose(0), fixed: &fixed };
+    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    for p in points() {
+        let obs: Vec<[f64; 4]> = (0..4).map(|k| observe(&s, &p, k)).collect();
+        let (pt, chi2) = triangulate(&s.cal, &poses, &obs, 0.5, &geo).unwrap();
+        assert!((pt - p).norm() < 1e-8 && chi2 < 1e-12, "{pt} {chi2}");
+        let mut block = Block::zeros();
+        let mut hp = SMatrix::<f64, MAX_ROWS, 3>::zeros();
+        let rows = residuals(&s.cal, &poses, &obs, &pt, &cols, &mut block, &mut hp).unwrap();
+        assert_eq!(rows, 16);
+        let eval = |s2: &State<RadialCamera>, q: &Vector3<f64>| {
+            let ps: Vec<Pose> = s2.slots.iter().map(|x| x.pose).collect();
+            let (mut b, mut h2) = (Block::zeros(), SMatrix::<f64, MAX_ROWS, 3>::zeros());
+            residuals(&s2.cal, &ps, &obs, q, &cols, &mut b, &mut h2).unwrap();
+            b.column(N).into_owned()
+        };
+        for c in 0..N {
+            if c < pose(WINDOW.min(4)) && c < 6 {
+                continue; // datum pose: no columns
+            }
+            if c >= pose(4) && c < CALIB {
+                continue;
+            }
+            let h = 1e-6;
+            let (mut a, mut b) = (s.clone(), s.clone());
+            a.retract(&unit(c, h));
+            b.retract(&unit(c, -h));
+            // e = z − π: the block holds +∂π/∂x
+            let fd = -(eval(&a, &pt) - eval(&b, &pt)) / (2.0 * h);
+            let an = block.column(c);
+            assert!((fd - an).norm() < 1e-5 * (1.0 + fd.norm()), "col {c}: {} vs {}", fd.norm(), an.norm());
+        }
+        for k in 0..3 {
+            let mut e = Vector3::zeros();
+            e[k] = 1e-6;
+            let fd = -(eval(&s, &(pt + e)) - eval(&s, &(pt - e))) / 2e-6;
+            assert!((fd - hp.column(k)).norm() < 1e-5 * (1.0 + fd.norm()), "point {k}");
+        }
+    }
+}
+
+#[test]
+fn degenerate_geometry_is_rejected_not_nan() {
+    let s = state(3);
+    let geo = Geometry::default();
+    // a point at infinity along the optical axis: rays parallel
+    let z = [319.5, 239.5, 319.5, 239.5];
+    assert!(sre_rows(&s.cal, &s.slots[1].pose, &s.slots[2].pose, &z, &z, 0.5, &geo).is_err());
+    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    assert!(triangulate(&s.cal, &poses[..2], &[z, z], 0.5, &geo).is_err());
+    let nan = [f64::NAN; 4];
+    assert!(triangulate(&s.cal, &poses[..2], &[nan, nan], 0.5, &geo).is_err());
+    let _ = Vector2::<f64>::zeros();
+}
