@@ -22,3 +22,4 @@ pub mod tracks;
 pub mod health;
 pub mod offline;
 pub mod report;
+pub mod batch;

@@ -61,7 +61,11 @@ pub fn nominal_calibration(ds: &Dataset) -> StereoCalibration {
 }
 
 pub fn config(ds: &Dataset, mode: Mode, prior: &PriorSigmas) -> Config {
-    Config::new(mode, ds.info.pixel_sigma, prior.internal(ds.info.left.f0))
+    let mut c = Config::new(mode, ds.info.pixel_sigma, prior.internal(ds.info.left.f0));
+    if let Some(p) = std::env::var("SRECAL_PARALLAX").ok().and_then(|s| s.parse::<f64>().ok()) {
+        c.geometry.min_parallax = p.to_radians();
+    }
+    c
 }
 
 pub struct Outcome {

@@ -127,11 +127,11 @@ impl SimTruth {
 
 /// The vehicle: a smooth analytic land-vehicle path, so that GPS/INS and camera epochs
 /// can be sampled at any time. In a frame rotated by the base heading the path is
-/// (s(τ), y(τ)) with s monotonic (speed modulated ±1 m/s) and y a sinusoid whose slope
-/// gives ±30° heading swings (S-curves, a swing every ~4.5 s) and a peak turn rate of
-/// ~24°/s; the base heading of 10° makes the heading wrap through north. Height ±1 m,
-/// roll and pitch within ±2° at incommensurate frequencies, so the hand-eye problem of
-/// step 2 sees rotations about all three axes.
+/// (s(τ), y(τ)): s monotonic (along-track speed 14.5 ± 0.6 m/s), y a sinusoid whose slope
+/// gives ±30° heading swings (S-curves, one swing every ~4.6 s, peak turn rate ~23°/s;
+/// horizontal speed 14–17 m/s). The base heading of 10° makes the heading wrap through
+/// north, as real data does. Height ±1 m, roll and pitch within ±2° at incommensurate
+/// frequencies, so that step 2's hand-eye problem sees rotations about all three axes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Trajectory {
     /// Path value at the first GPS/INS fix, so that n has its origin there.

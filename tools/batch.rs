@@ -1,0 +1,55 @@
+//! Filter against batch: runs step 1 (full mode) on the paper preset and a batch
+//! Gauss–Newton over all epochs with the same track constraints, then prints per
+//! parameter the filter sigma, the batch sigma at the batch solution, their ratio, and
+//! the batch information at the truth (the bundle-adjustment bound).
+//!
+//!     cargo run --release --example batch -- [seed]
+
+use srecal::batch::{collect_tracks, Batch};
+use srecal::estimator::Mode;
+use srecal::layout::{CALIB, CALIB_NAMES, CALIB_DIM};
+use srecal::metrics::map_error;
+use srecal::offline::{calibrate, config, nominal_calibration, PriorSigmas};
+use srecal::pose::Pose;
+use srecal::sim::{simulate_with_truth, SimOptions};
+use srecal::state::State;
+
+fn main() {
+    let seed = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let (ds, truth) = simulate_with_truth(&SimOptions::paper(seed));
+    let prior = PriorSigmas::default();
+    let cfg = config(&ds, Mode::Full, &prior);
+    let out = calibrate(&ds, nominal_calibration(&ds), cfg.clone(), |_| {});
+    let est = out.estimator;
+    let fcov = est.calib_covariance();
+    let tracks = collect_tracks(&ds);
+    let true_poses: Vec<Pose> = truth.cameras.iter().map(|p| Pose { rot: p.rot, pos: p.pos }).collect();
+    let nominal = nominal_calibration(&ds);
+    let bound = Batch::solve(truth.stereo.clone(), true_poses.clone(), &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 0);
+    let batch = Batch::solve(est.calibration().clone(), true_poses, &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 10);
+    let (sb, s0) = (batch.calib_sigma(), bound.calib_sigma());
+    let diff = {
+        let mut a = State::new(est.calibration().clone());
+        a.slots.clear();
+        let mut b = State::new(batch.cal.clone());
+        b.slots.clear();
+        a.minus(&b)
+    };
+    println!("seed {seed}: {} tracks, batch used {} (chi2/track-dof at solution {:.3})", tracks.len(), batch.used, batch.chi2 / (batch.used as f64 * 13.0));
+    println!("{:<8} {:>11} {:>11} {:>7} {:>11} {:>14}", "param", "filter sd", "batch sd", "ratio", "BA bound", "filter-batch/sd");
+    let mut worst: f64 = 0.0;
+    for i in 0..CALIB_DIM {
+        let f = fcov[(i, i)].sqrt();
+        worst = worst.max(f / sb[i]);
+        println!("{:<8} {:>11.3e} {:>11.3e} {:>7.3} {:>11.3e} {:>14.2}", CALIB_NAMES[i], f, sb[i], f / sb[i], s0[i], diff[CALIB + i] / sb[i]);
+    }
+    let (w, h) = (ds.info.width, ds.info.height);
+    println!("worst sigma ratio filter/batch: {worst:.3}");
+    println!(
+        "map error vs truth (px): filter {:.3}/{:.3}  batch {:.3}/{:.3}",
+        map_error(&est.calibration().left, &truth.stereo.left, w, h),
+        map_error(&est.calibration().right, &truth.stereo.right, w, h),
+        map_error(&batch.cal.left, &truth.stereo.left, w, h),
+        map_error(&batch.cal.right, &truth.stereo.right, w, h)
+    );
+}
