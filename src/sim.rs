@@ -125,13 +125,15 @@ impl SimTruth {
 
 // ---------------------------------------------------------------- trajectory
 
-/// The vehicle: a smooth analytic land-vehicle path, so that GPS/INS and camera epochs
-/// can be sampled at any time. In a frame rotated by the base heading the path is
-/// (s(τ), y(τ)): s monotonic (along-track speed 14.5 ± 0.6 m/s), y a sinusoid whose slope
-/// gives ±30° heading swings (S-curves, one swing every ~4.6 s, peak turn rate ~23°/s;
-/// horizontal speed 14–17 m/s). The base heading of 10° makes the heading wrap through
-/// north, as real data does. Height ±1 m, roll and pitch within ±2° at incommensurate
-/// frequencies, so that step 2's hand-eye problem sees rotations about all three axes.
+/// The vehicle: city blocks driven as a geometric path (short straights and 90° arcs of
+/// radius [`CORNER_R`], alternately left and right so the route advances), sampled by
+/// an along-track distance s(τ) at about 2.3 m per 7.5 Hz epoch. The corners are what make
+/// the focal lengths observable: image motion from rotation depends on f, image motion
+/// from translation does not (it trades against the free-network scale), and a 90° corner
+/// turns the camera ~11° per epoch. The speed through the corners is geometric, not
+/// dynamic (the paper's simulation is kinematic too). The base heading of 10° makes the
+/// heading wrap through north. Height ±1 m, roll and pitch within ±2° at incommensurate
+/// frequencies, so the hand-eye problem of step 2 sees rotations about all three axes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Trajectory {
     /// Path value at the first GPS/INS fix, so that n has its origin there.
@@ -139,12 +141,32 @@ pub struct Trajectory {
 }
 
 /// Mean along-track speed (m/s); chosen so a landmark is seen in ~4 consecutive epochs.
-const V0: f64 = 14.5;
+const V0: f64 = 13.0;
 const DV: f64 = 0.6;
 const WS: f64 = 0.45;
-const W_LAT: f64 = 0.68;
-const HEADING_SWING_DEG: f64 = 30.0;
+const CORNER_R: f64 = 8.0;
+/// One period of the route: (length m, curvature 1/m, positive = right turn).
+const ROUTE: [(f64, f64); 8] = [
+    (10.0, 0.0),
+    (CORNER_R * std::f64::consts::FRAC_PI_2, -1.0 / CORNER_R),
+    (15.0, 0.0),
+    (CORNER_R * std::f64::consts::FRAC_PI_2, 1.0 / CORNER_R),
+    (10.0, 0.0),
+    (CORNER_R * std::f64::consts::FRAC_PI_2, 1.0 / CORNER_R),
+    (15.0, 0.0),
+    (CORNER_R * std::f64::consts::FRAC_PI_2, -1.0 / CORNER_R),
+];
 const PSI0_DEG: f64 = 10.0;
+
+/// Advance (north, east, heading) along `l` metres of curvature `k`.
+fn advance((x, y, psi): (f64, f64, f64), l: f64, k: f64) -> (f64, f64, f64) {
+    if k == 0.0 {
+        (x + l * psi.cos(), y + l * psi.sin(), psi)
+    } else {
+        let p2 = psi + k * l;
+        (x + (p2.sin() - psi.sin()) / k, y + (psi.cos() - p2.cos()) / k, p2)
+    }
+}
 
 impl Trajectory {
     fn new(t_first_fix: f64) -> Self {
@@ -153,39 +175,51 @@ impl Trajectory {
         t
     }
 
-    fn lateral_amplitude() -> f64 {
-        V0 * HEADING_SWING_DEG.to_radians().tan() / W_LAT
+    /// Along-track distance at τ = t − T0.
+    fn distance(tau: f64) -> f64 {
+        V0 * tau + DV / WS * (WS * tau).sin()
     }
 
-    /// (s, y, down) and (ṡ, ẏ) at τ = t − T0.
-    fn path(tau: f64) -> ([f64; 3], [f64; 2]) {
-        let a = Self::lateral_amplitude();
-        let s = V0 * tau + DV / WS * (WS * tau).sin();
-        let y = a * (W_LAT * tau + 0.4).sin();
-        let d = 1.0 * (0.45 * tau + 0.3).sin();
-        ([s, y, d], [V0 + DV * (WS * tau).cos(), a * W_LAT * (W_LAT * tau + 0.4).cos()])
+    /// (north, east, heading) at along-track distance s (before 0: straight back).
+    fn pose2d(s: f64) -> (f64, f64, f64) {
+        let start = (0.0, 0.0, PSI0_DEG.to_radians());
+        if s < 0.0 {
+            return advance(start, s, 0.0);
+        }
+        let period: f64 = ROUTE.iter().map(|r| r.0).sum();
+        // a period turns by 0 in all, so it shifts the route by a fixed vector
+        let shift = ROUTE.iter().fold(start, |p, &(l, k)| advance(p, l, k));
+        let n = (s / period).floor();
+        let mut p = (n * (shift.0 - start.0), n * (shift.1 - start.1), start.2);
+        let mut rest = s - n * period;
+        for &(l, k) in &ROUTE {
+            let step = rest.min(l);
+            p = advance(p, step, k);
+            rest -= step;
+            if rest <= 0.0 {
+                break;
+            }
+        }
+        p
     }
 
     fn raw_position(&self, tau: f64) -> Vector3<f64> {
-        let ([s, y, d], _) = Self::path(tau);
-        let (sp, cp) = PSI0_DEG.to_radians().sin_cos();
-        Vector3::new(s * cp - y * sp, s * sp + y * cp, d)
+        let (x, y, _) = Self::pose2d(Self::distance(tau));
+        Vector3::new(x, y, 1.0 * (0.45 * tau + 0.3).sin())
     }
 
     /// (roll, pitch, heading) of C_b^n, radians; heading not wrapped.
     pub fn euler(&self, t: f64) -> (f64, f64, f64) {
         let tau = t - T0;
-        let (_, [ds, dy]) = Self::path(tau);
         let deg = f64::to_radians;
         let roll = deg(1.3) * (1.1 * tau + 0.5).sin() + deg(0.6) * (2.7 * tau + 2.0).sin();
         let pitch = deg(1.2) * (0.9 * tau + 1.0).sin() + deg(0.6) * (2.3 * tau + 0.3).sin();
-        (roll, pitch, deg(PSI0_DEG) + dy.atan2(ds))
+        (roll, pitch, Self::pose2d(Self::distance(tau)).2)
     }
 
     /// Horizontal speed (m/s) at GPS time t.
     pub fn speed(&self, t: f64) -> f64 {
-        let (_, [ds, dy]) = Self::path(t - T0);
-        ds.hypot(dy)
+        V0 + DV * (WS * (t - T0)).cos()
     }
 
     /// C_b^n and X_b^n (m) at GPS time t.

@@ -143,7 +143,7 @@ fn truth_poses_follow_the_system_calibration() {
         assert!((rot - b.rot).norm() < 1e-15 && (pos - b.pos).norm() < 1e-12);
     }
     let step: f64 = t.cameras.windows(2).map(|w| (w[1].pos - w[0].pos).norm()).sum::<f64>() / 91.0 * sys.scale;
-    assert!((1.8..2.4).contains(&step), "{step} m per epoch");
+    assert!((1.5..2.0).contains(&step), "{step} m per epoch");
 }
 
 #[test]
@@ -152,10 +152,11 @@ fn trajectory_is_a_land_vehicle() {
     let (mut t, mut turned) = (999.0, (f64::MAX, f64::MIN));
     while t < 1013.2 {
         let v = tj.speed(t);
-        assert!((13.5..18.0).contains(&v), "speed {v}");
+        assert!((12.0..14.0).contains(&v), "speed {v}");
         let (r, p, h) = tj.euler(t);
+        // kinematic city-block corners: at most v / R
         let rate = (tj.euler(t + 1e-4).2 - h).to_degrees() / 1e-4;
-        assert!(rate.abs() <= 25.0 && r.abs().to_degrees() <= 2.0 && p.abs().to_degrees() <= 2.0);
+        assert!(rate.abs() <= (14.0f64 / 8.0).to_degrees() && r.abs().to_degrees() <= 2.0 && p.abs().to_degrees() <= 2.0);
         assert!(tj.body(t).1.z.abs() < 1.5);
         turned = (turned.0.min(h.to_degrees()), turned.1.max(h.to_degrees()));
         t += 0.01;
