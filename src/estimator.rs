@@ -100,6 +100,7 @@ struct Scratch {
     status: [Option<Reject>; MAX_EPOCH_ROWS],
     sre: [SMatrix<f64, 2, { LOCAL + 1 }>; MAX_EPOCH_ROWS],
     ratio: [f64; MAX_EPOCH_ROWS],
+    acc: Accumulator,
 }
 
 pub struct Estimator<C: CameraModel> {
@@ -128,6 +129,7 @@ impl<C: CameraModel> Estimator<C> {
             status: [None; MAX_EPOCH_ROWS],
             sre: [SMatrix::zeros(); MAX_EPOCH_ROWS],
             ratio: [0.0; MAX_EPOCH_ROWS],
+            acc: Accumulator::default(),
         });
         Estimator {
             cfg,
@@ -288,7 +290,7 @@ impl<C: CameraModel> Estimator<C> {
             };
         }
         self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
-        let mut acc = Accumulator::default();
+        self.scratch.acc.rows = 0;
         for (i, t) in tracks.iter().enumerate() {
             if let Some(e) = self.scratch.status[i] {
                 st.rejected[e as usize] += 1;
@@ -309,7 +311,7 @@ impl<C: CameraModel> Estimator<C> {
             match residuals(&self.state.cal, &poses[..m], t.obs(), &point, &cols, &mut sc.block, &mut sc.hp) {
                 Ok(rows) => {
                     let (out, c2) = project_out(&mut sc.block, &mut sc.hp, rows, pose(s0), sigma);
-                    acc.add(&mut self.srif, &sc.block, out, pose(s0));
+                    sc.acc.add(&mut self.srif, &sc.block, out, pose(s0));
                     st.accepted += 1;
                     st.chi2 += c2;
                     st.dof += out;
@@ -317,7 +319,7 @@ impl<C: CameraModel> Estimator<C> {
                 Err(e) => st.rejected[e as usize] += 1,
             }
         }
-        acc.flush(&mut self.srif);
+        self.scratch.acc.flush(&mut self.srif);
         (st, st.accepted > 0)
     }
 
@@ -345,7 +347,7 @@ impl<C: CameraModel> Estimator<C> {
         }
         self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
         let gate = self.gate(2);
-        let mut acc = Accumulator::default();
+        self.scratch.acc.rows = 0;
         let (cp, cc) = (pose(n - 2), pose(n - 1));
         for i in 0..rows.len() {
             if let Some(e) = self.scratch.status[i] {
@@ -370,12 +372,12 @@ impl<C: CameraModel> Estimator<C> {
                 }
                 row[N] = src[(k, LOCAL)];
             }
-            acc.add_rows(&mut self.srif, &local, cp);
+            self.scratch.acc.add_rows(&mut self.srif, &local, cp);
             st.accepted += 1;
             st.chi2 += self.scratch.chi2[i];
             st.dof += 2;
         }
-        acc.flush(&mut self.srif);
+        self.scratch.acc.flush(&mut self.srif);
         (st, st.accepted > 0)
     }
 }
@@ -391,16 +393,21 @@ fn median(r: &mut [f64]) -> Option<f64> {
 }
 
 /// Batches whitened rows into blocks of up to MAX_ROWS before triangularisation.
-#[derive(Default)]
 struct Accumulator {
-    block: Option<Box<Block>>,
+    block: Block,
     rows: usize,
     first: usize,
 }
 
+impl Default for Accumulator {
+    fn default() -> Self {
+        Accumulator { block: Block::zeros(), rows: 0, first: 0 }
+    }
+}
+
 impl Accumulator {
     fn block(&mut self) -> &mut Block {
-        self.block.get_or_insert_with(|| Box::new(Block::zeros()))
+        &mut self.block
     }
 
     fn add(&mut self, srif: &mut Srif, src: &Block, m: usize, first: usize) {
