@@ -140,7 +140,8 @@ impl RadialCamera {
             return Some(*m);
         }
         let s2 = 1.0 / (self.f0 * self.f0);
-        let mut r = target;
+        // first-order inverse as the start: Newton then needs one or two steps
+        let mut r = target * (1.0 + self.radial(target * target * s2).0);
         for _ in 0..30 {
             let (k, dk) = self.radial(r * r * s2);
             let phi = r * (1.0 - k) - target;

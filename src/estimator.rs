@@ -40,6 +40,12 @@ pub struct Config {
     pub prior_sigma: SVector<f64, CALIB_DIM>,
     /// Prior 1σ of a new epoch pose about its initialisation: uninformative.
     pub new_pose_sigma: [f64; POSE_DIM],
+    /// An epoch whose update takes any calibration parameter further than this many
+    /// prior sigmas from the prior mean is undone (and flagged): a divergence guard.
+    pub guard_sigmas: f64,
+    /// Trust region: a Gauss–Newton step is shortened so that no calibration parameter
+    /// moves by more than this many prior sigmas in one pass.
+    pub max_step_sigmas: f64,
 }
 
 impl Config {
@@ -53,6 +59,8 @@ impl Config {
             max_passes: 6,
             prior_sigma,
             new_pose_sigma: [1.0, 1.0, 1.0, 100.0, 100.0, 100.0],
+            guard_sigmas: 3.0,
+            max_step_sigmas: f64::INFINITY,
         }
     }
 }
@@ -70,10 +78,14 @@ pub struct EpochStats {
     pub rejected: [usize; 4],
     /// χ² and degrees of freedom of the accepted measurements (last pass).
     pub chi2: f64,
+    /// Robust cost of the last pass: prior term plus Σ min(χ², gate) over measurements.
+    pub cost: f64,
     pub dof: usize,
     pub passes: usize,
     /// Whether the pose of this epoch was initialised from its own correspondences.
     pub pose_solved: bool,
+    /// The update left the prior's guard region and was undone.
+    pub diverged: bool,
 }
 
 /// A pose leaving the window, with its marginal covariance (δθ, δX): step 2 input.
@@ -109,6 +121,10 @@ pub struct Estimator<C: CameraModel> {
     srif: Srif,
     pre_srif: Srif,
     pre_state: State<C>,
+    /// Where the last Gauss–Newton step was taken from (for backtracking).
+    last_state: State<C>,
+    /// The prior mean (no pose slots), for the divergence guard.
+    prior_mean: State<C>,
     tracks: Tracks,
     scratch: Box<Scratch>,
     /// Recent median χ²/dof: widens the gate while the model is still far off.
@@ -121,6 +137,7 @@ impl<C: CameraModel> Estimator<C> {
         sigma.fixed_rows_mut::<CALIB_DIM>(CALIB).copy_from(&cfg.prior_sigma);
         let srif = Srif::from_sigmas(&sigma);
         let state = State::new(initial);
+        let prior_mean = state.clone();
         let scratch = Box::new(Scratch {
             block: Block::zeros(),
             hp: SMatrix::zeros(),
@@ -136,6 +153,8 @@ impl<C: CameraModel> Estimator<C> {
             pre_srif: srif.clone(),
             srif,
             pre_state: state.clone(),
+            last_state: state.clone(),
+            prior_mean,
             state,
             tracks: Tracks::default(),
             scratch,
@@ -169,32 +188,12 @@ impl<C: CameraModel> Estimator<C> {
         } else {
             stats.tracks.subsampled = rows.len().saturating_sub(MAX_EPOCH_ROWS);
         }
-        self.pre_srif.copy_from(&self.srif);
-        self.pre_state.clone_from(&self.state);
         let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
-        for pass in 0..self.cfg.max_passes {
+        self.gauss_newton(rows, &mut stats);
+        if !self.inside_guard() {
             self.srif.copy_from(&self.pre_srif);
-            self.srif.shift(&self.state.minus(&self.pre_state));
-            let (mut s, accepted_any) = match self.cfg.mode {
-                Mode::Full => self.full_pass(),
-                Mode::Paper => self.paper_pass(rows),
-            };
-            s.epoch = stats.epoch;
-            stats = EpochStats { rows_in: stats.rows_in, tracks: stats.tracks, pose_solved: stats.pose_solved, passes: pass + 1, ..s };
-            let delta = self.srif.solve();
-            if !delta.iter().all(|x| x.is_finite()) {
-                break; // keep the pre-epoch estimate rather than poison it
-            }
-            self.state.retract(&delta);
-            if std::env::var_os("SRECAL_DEBUG").is_some() {
-                let big = (0..N).map(|i| (delta[i] * self.srif.r[(i, i)]).abs()).fold(0.0, f64::max);
-                let imax = (0..N).max_by(|&a, &b| (delta[a] * self.srif.r[(a, a)]).abs().total_cmp(&(delta[b] * self.srif.r[(b, b)]).abs())).unwrap();
-                eprintln!("epoch {} pass {pass} chi2 {:.1} dof {} max norm step {big:.3} at {imax} delta {:.3e}", epoch, stats.chi2, stats.dof, delta[imax]);
-            }
-            let converged = (0..N).all(|i| (delta[i] * self.srif.r[(i, i)]).abs() < 0.02);
-            if !accepted_any || (converged && pass + 1 >= self.cfg.min_passes) {
-                break;
-            }
+            self.state.clone_from(&self.pre_state);
+            stats.diverged = true;
         }
         self.srif.recentre();
         if self.cfg.mode == Mode::Full {
@@ -202,6 +201,86 @@ impl<C: CameraModel> Estimator<C> {
         }
         let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
         EpochReport { stats, pose, finalised }
+    }
+
+    /// Gauss–Newton passes from the stored pre-epoch factor: each pass re-linearises every
+    /// measurement of the epoch at the current estimate. A pass whose robust cost rose
+    /// (the model is strongly nonlinear far from the solution, the SREs above all) is
+    /// undone and the previous step halved.
+    fn gauss_newton(&mut self, rows: &[Row], stats: &mut EpochStats) {
+        self.pre_srif.copy_from(&self.srif);
+        self.pre_state.clone_from(&self.state);
+        let mut last_cost = f64::INFINITY;
+        let mut step = StateVec::zeros();
+        let mut scale = 1.0;
+        let mut solved = false;
+        stats.passes = 0;
+        for pass in 0..self.cfg.max_passes + 4 {
+            let mut s = self.linearise(rows, stats);
+            s.passes = pass + 1;
+            stats.passes = pass + 1;
+            let cost = s.cost;
+            if cost > last_cost * (1.0 + 1e-9) && scale > 1.0 / 16.0 {
+                // undo and halve: back to the point the step was taken from
+                scale *= 0.5;
+                self.state.clone_from(&self.last_state);
+                self.state.retract(&(step * scale));
+                solved = false;
+                continue;
+            }
+            *stats = s;
+            // the Gauss–Newton decrement ‖Rδ‖² = ‖z‖²: the χ² this step can still gain
+            let decrement = self.srif.r.column(N).norm_squared();
+            let delta = self.trust_region(self.srif.solve());
+            if !delta.iter().all(|x| x.is_finite()) {
+                break; // keep the current estimate rather than poison it
+            }
+            self.last_state.clone_from(&self.state);
+            self.state.retract(&delta);
+            (step, scale, last_cost, solved) = (delta, 1.0, cost, true);
+            let converged = decrement < 1.0f64.max(1e-3 * stats.dof as f64);
+            if stats.accepted == 0 || (converged && pass + 1 >= self.cfg.min_passes) || pass + 1 >= self.cfg.max_passes {
+                break;
+            }
+        }
+        if !solved {
+            // ended on an undone pass: take the plain step from the restored point
+            let passes = stats.passes;
+            *stats = self.linearise(rows, stats);
+            stats.passes = passes + 1;
+            let delta = self.srif.solve();
+            if delta.iter().all(|x| x.is_finite()) {
+                self.state.retract(&delta);
+            }
+        }
+    }
+
+    fn trust_region(&self, delta: StateVec) -> StateVec {
+        let worst = (0..CALIB_DIM).map(|i| (delta[CALIB + i] / self.cfg.prior_sigma[i]).abs()).fold(0.0, f64::max);
+        if worst > self.cfg.max_step_sigmas { delta * (self.cfg.max_step_sigmas / worst) } else { delta }
+    }
+
+    /// Whether every calibration parameter is finite and within `guard_sigmas` prior
+    /// sigmas of the prior mean.
+    fn inside_guard(&self) -> bool {
+        let mut cal = self.state.clone();
+        cal.slots.clear();
+        let d = cal.minus(&self.prior_mean);
+        (0..CALIB_DIM).all(|i| (d[CALIB + i] / self.cfg.prior_sigma[i]).abs() <= self.cfg.guard_sigmas)
+    }
+
+    /// One linearisation of the epoch's measurements into the factor.
+    fn linearise(&mut self, rows: &[Row], stats: &EpochStats) -> EpochStats {
+        self.srif.copy_from(&self.pre_srif);
+        self.srif.shift(&self.state.minus(&self.pre_state));
+        let prior_cost = self.srif.r.column(N).norm_squared();
+        let first = stats.passes == 0;
+        let mut s = match self.cfg.mode {
+            Mode::Full => self.full_pass(first),
+            Mode::Paper => self.paper_pass(rows, first),
+        };
+        s.cost += prior_cost;
+        EpochStats { epoch: stats.epoch, rows_in: stats.rows_in, tracks: stats.tracks, pose_solved: stats.pose_solved, passes: stats.passes, diverged: false, ..s }
     }
 
     /// Slide the window and add the pose of `epoch`, initialised by prediction and, when
@@ -262,7 +341,7 @@ impl<C: CameraModel> Estimator<C> {
     }
 
 
-    fn full_pass(&mut self) -> (EpochStats, bool) {
+    fn full_pass(&mut self, first: bool) -> EpochStats {
         let mut st = EpochStats::default();
         let sigma = self.cfg.pixel_sigma;
         let tracks = self.tracks.finished();
@@ -289,19 +368,24 @@ impl<C: CameraModel> Estimator<C> {
                 Err(e) => Some(e),
             };
         }
-        self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
+        if first {
+            self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
+        }
         self.scratch.acc.rows = 0;
         for (i, t) in tracks.iter().enumerate() {
+            let m = t.obs().len();
+            let gate = self.gate(4 * m - 3);
             if let Some(e) = self.scratch.status[i] {
                 st.rejected[e as usize] += 1;
+                st.cost += gate;
                 continue;
             }
-            let m = t.obs().len();
-            let dof = 4 * m - 3;
-            if self.scratch.chi2[i] > self.gate(dof) {
+            if self.scratch.chi2[i] > gate {
                 st.rejected[Reject::Gate as usize] += 1;
+                st.cost += gate;
                 continue;
             }
+            st.cost += self.scratch.chi2[i];
             let s0 = self.state.slot_of(t.first_epoch).unwrap_or(0);
             let poses: [Pose; WINDOW] = core::array::from_fn(|j| self.state.slots.get(s0 + j).map_or(Pose::identity(), |s| s.pose));
             let fixed: [bool; WINDOW] = core::array::from_fn(|j| self.state.slots.get(s0 + j).is_some_and(|s| s.fixed));
@@ -320,14 +404,14 @@ impl<C: CameraModel> Estimator<C> {
             }
         }
         self.scratch.acc.flush(&mut self.srif);
-        (st, st.accepted > 0)
+        st
     }
 
-    fn paper_pass(&mut self, rows: &[Row]) -> (EpochStats, bool) {
+    fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {
         let mut st = EpochStats::default();
         let n = self.state.slots.len();
         if n < 2 || self.state.slots[n - 2].epoch + 1 != self.state.slots[n - 1].epoch {
-            return (st, false);
+            return st;
         }
         let (prev, cur) = (self.state.slots[n - 2], self.state.slots[n - 1]);
         let mut nr = 0;
@@ -345,19 +429,24 @@ impl<C: CameraModel> Estimator<C> {
                     Err(e) => Some(e),
                 };
         }
-        self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
+        if first {
+            self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
+        }
         let gate = self.gate(2);
         self.scratch.acc.rows = 0;
         let (cp, cc) = (pose(n - 2), pose(n - 1));
         for i in 0..rows.len() {
             if let Some(e) = self.scratch.status[i] {
                 st.rejected[e as usize] += 1;
+                st.cost += gate;
                 continue;
             }
             if self.scratch.chi2[i] > gate {
                 st.rejected[Reject::Gate as usize] += 1;
+                st.cost += gate;
                 continue;
             }
+            st.cost += self.scratch.chi2[i];
             let src = &self.scratch.sre[i];
             let mut local = [[0.0; NA]; 2];
             for (k, row) in local.iter_mut().enumerate() {
@@ -378,7 +467,7 @@ impl<C: CameraModel> Estimator<C> {
             st.dof += 2;
         }
         self.scratch.acc.flush(&mut self.srif);
-        (st, st.accepted > 0)
+        st
     }
 }
 
@@ -392,26 +481,29 @@ fn median(r: &mut [f64]) -> Option<f64> {
     Some(r[r.len() / 2])
 }
 
-/// Batches whitened rows into blocks of up to MAX_ROWS before triangularisation.
+/// Rows batched per triangularisation: larger blocks amortise the passes over R.
+const BATCH: usize = 128;
+
+/// Batches whitened rows into blocks of up to BATCH rows before triangularisation.
 struct Accumulator {
-    block: Block,
+    block: SMatrix<f64, BATCH, NA>,
     rows: usize,
     first: usize,
 }
 
 impl Default for Accumulator {
     fn default() -> Self {
-        Accumulator { block: Block::zeros(), rows: 0, first: 0 }
+        Accumulator { block: SMatrix::zeros(), rows: 0, first: 0 }
     }
 }
 
 impl Accumulator {
-    fn block(&mut self) -> &mut Block {
+    fn block(&mut self) -> &mut SMatrix<f64, BATCH, NA> {
         &mut self.block
     }
 
     fn add(&mut self, srif: &mut Srif, src: &Block, m: usize, first: usize) {
-        if self.rows + m > MAX_ROWS {
+        if self.rows + m > BATCH {
             self.flush(srif);
         }
         let r0 = self.rows;
@@ -429,7 +521,7 @@ impl Accumulator {
     }
 
     fn add_rows(&mut self, srif: &mut Srif, src: &[[f64; NA]; 2], first: usize) {
-        if self.rows + 2 > MAX_ROWS {
+        if self.rows + 2 > BATCH {
             self.flush(srif);
         }
         let r0 = self.rows;

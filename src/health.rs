@@ -43,6 +43,9 @@ pub fn assess(stats: &EpochStats, sigma: &SigmaSummary, finite: bool, lim: &Heal
     if !finite {
         return HealthDoc { state: HealthState::Fault, flags: vec!["DIVERGED".into()] };
     }
+    if stats.diverged {
+        flags.push("DIVERGED".to_string());
+    }
     if stats.accepted < lim.min_accepted {
         flags.push("LOW_FEATURES".to_string());
     }

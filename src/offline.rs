@@ -62,8 +62,13 @@ pub fn nominal_calibration(ds: &Dataset) -> StereoCalibration {
 
 pub fn config(ds: &Dataset, mode: Mode, prior: &PriorSigmas) -> Config {
     let mut c = Config::new(mode, ds.info.pixel_sigma, prior.internal(ds.info.left.f0));
-    if let Some(p) = std::env::var("SRECAL_PARALLAX").ok().and_then(|s| s.parse::<f64>().ok()) {
-        c.geometry.min_parallax = p.to_radians();
+    if mode == Mode::Paper {
+        // below ~1° of parallax the SRE's first-order whitening misjudges the rows (χ²
+        // tails 5× too heavy at 0.5 px on the paper preset); above it they are nominal
+        c.geometry.min_parallax = 1f64.to_radians();
+        // one epoch of SREs does not pin the calibration down, and an unrestricted step
+        // lands in the wrong minima the SRE cost has at 0.5 px (measured from the truth)
+        c.max_step_sigmas = 0.1;
     }
     c
 }

@@ -114,8 +114,8 @@ pub fn triangulate<C: CameraModel>(
         let hc = h.cholesky().ok_or(Reject::Triangulation)?;
         if iter == 0 || iter == 7 {
             // poorly determined point: its largest 1σ against its range
-            let cov = hc.inverse() * (sigma * sigma);
-            let worst = cov.symmetric_eigenvalues().max().sqrt();
+            // the trace bounds the largest eigenvalue: cheap and conservative
+            let worst = (hc.inverse().trace() * sigma * sigma).sqrt();
             let range = (point - poses[0].pos).norm();
             if !(worst < geo.max_rel_sigma * range) {
                 return Err(Reject::Triangulation);

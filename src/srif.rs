@@ -35,36 +35,38 @@ impl Srif {
 
     /// Merge rows `0..m` of `block` (cost ‖A·δ − b‖², b in column N). Columns before
     /// `first_col` must be zero in those rows. The block is destroyed.
-    pub fn merge(&mut self, block: &mut Block, m: usize, first_col: usize) {
-        let r = &mut *self.r;
+    pub fn merge<const M: usize>(&mut self, block: &mut SMatrix<f64, M, NA>, m: usize, first_col: usize) {
+        // Column-major storage: a block column is contiguous over its rows, so the inner
+        // loops below run over contiguous memory.
+        let r = self.r.as_mut_slice();
+        let b = block.as_mut_slice();
         for j in first_col..N {
-            let mut sigma = 0.0;
-            for i in 0..m {
-                sigma += block[(i, j)] * block[(i, j)];
-            }
+            let bj = &b[j * M..j * M + m];
+            let sigma: f64 = bj.iter().map(|x| x * x).sum();
             if sigma == 0.0 {
                 continue;
             }
-            let a = r[(j, j)];
+            let a = r[j * N + j];
             let norm = (a * a + sigma).sqrt();
             let alpha = if a > 0.0 { -norm } else { norm };
             let v0 = a - alpha;
             let beta = 2.0 / (v0 * v0 + sigma);
-            for l in j + 1..NA {
-                let mut s = v0 * r[(j, l)];
-                for i in 0..m {
-                    s += block[(i, j)] * block[(i, l)];
+            let (head, tail) = b.split_at_mut((j + 1) * M);
+            let bj = &head[j * M..j * M + m];
+            for l in 0..NA - j - 1 {
+                let col = &mut tail[l * M..l * M + m];
+                let rl = &mut r[(j + 1 + l) * N + j];
+                let s = beta * (v0 * *rl + bj.iter().zip(col.iter()).map(|(x, y)| x * y).sum::<f64>());
+                if s == 0.0 {
+                    continue;
                 }
-                s *= beta;
-                r[(j, l)] -= s * v0;
-                for i in 0..m {
-                    block[(i, l)] -= s * block[(i, j)];
+                *rl -= s * v0;
+                for (c, x) in col.iter_mut().zip(bj.iter()) {
+                    *c -= s * x;
                 }
             }
-            r[(j, j)] = alpha;
-            for i in 0..m {
-                block[(i, j)] = 0.0;
-            }
+            r[j * N + j] = alpha;
+            b[j * M..j * M + m].fill(0.0);
         }
     }
 
