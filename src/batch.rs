@@ -60,8 +60,15 @@ impl<C: CameraModel> Batch<C> {
             let m = t.obs().len();
             let e0 = t.first_epoch as usize;
             let poses = &self.poses[e0..e0 + m];
-            let Ok((p, c2)) = triangulate(&self.cal, poses, t.obs(), sigma, &geo) else { continue };
-            if c2 > crate::chi2::quantile(4 * m - 3, 0.999) {
+            // robust cost: a rejected track counts at the gate, so that a worse model
+            // cannot lower the cost by rejecting more
+            let gate = crate::chi2::quantile(4 * m - 3, 0.999);
+            let Ok((p, c2)) = triangulate(&self.cal, poses, t.obs(), sigma, &geo) else {
+                chi2 += gate;
+                continue;
+            };
+            if c2 > gate {
+                chi2 += gate;
                 continue;
             }
             let fixed: Vec<bool> = (0..m).map(|j| e0 + j == 0).collect();
@@ -127,6 +134,7 @@ impl<C: CameraModel> Batch<C> {
         prior: &SMatrix<f64, CALIB_DIM, 1>,
         prior_mean: &StereoCalibration<C>,
         iterations: usize,
+        freeze_calib: bool,
     ) -> Batch<C> {
         let mut b = Batch { cal, poses, info: DMatrix::zeros(0, 0), chi2: 0.0, used: 0 };
         for _ in 0..iterations {
@@ -141,7 +149,16 @@ impl<C: CameraModel> Batch<C> {
                 g[i] -= e[CALIB + i] / (prior[i] * prior[i]);
             }
             let Some(ch) = b.info.clone().cholesky() else { break };
-            let d = ch.solve(&g);
+            let mut d = ch.solve(&g);
+            if freeze_calib {
+                // poses only: the calibration block of the step is zero, poses re-solved
+                let n = b.dim();
+                let ip = b.info.view((CALIB_DIM, CALIB_DIM), (n - CALIB_DIM, n - CALIB_DIM)).into_owned();
+                let Some(cp) = ip.cholesky() else { break };
+                let dp = cp.solve(&g.rows(CALIB_DIM, n - CALIB_DIM).into_owned());
+                d.fill(0.0);
+                d.rows_mut(CALIB_DIM, n - CALIB_DIM).copy_from(&dp);
+            }
             b.retract(&d);
             if d.amax() < 1e-10 {
                 break;
@@ -149,6 +166,11 @@ impl<C: CameraModel> Batch<C> {
         }
         b.linearise(tracks, sigma, prior);
         b
+    }
+
+    /// Robust cost of the last linearisation: Σ min(χ², gate) over all tracks.
+    pub fn cost(&self) -> f64 {
+        self.chi2
     }
 
     /// Marginal 1σ of the calibration block (internal units).

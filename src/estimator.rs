@@ -356,9 +356,6 @@ impl<C: CameraModel> Estimator<C> {
             let poses: [Pose; WINDOW] = core::array::from_fn(|j| self.state.slots.get(s0 + j).map_or(Pose::identity(), |s| s.pose));
             self.scratch.status[i] = match triangulate(&self.state.cal, &poses[..m], t.obs(), sigma, &self.cfg.geometry) {
                 Ok((p, c)) => {
-                    if std::env::var_os("SRECAL_DEBUG").is_some() && c / ((4 * m - 3) as f64) > 4.0 {
-                        eprintln!("  track first {} len {m} chi2/dof {:.1} slot0 {s0} newest {}", t.first_epoch, c / ((4 * m - 3) as f64), self.state.slots.last().unwrap().epoch);
-                    }
                     self.scratch.point[i] = p;
                     self.scratch.chi2[i] = c;
                     self.scratch.ratio[nr] = c / (4 * m - 3) as f64;

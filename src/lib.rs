@@ -23,3 +23,4 @@ pub mod health;
 pub mod offline;
 pub mod report;
 pub mod batch;
+pub mod gnss;

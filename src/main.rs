@@ -45,6 +45,9 @@ enum Command {
         mode: ModeArg,
         #[arg(long, value_enum, default_value_t = InitArg::Nominal)]
         init: InitArg,
+        /// Log every epoch's measurement counts, rejections and χ² to stderr
+        #[arg(short, long)]
+        verbose: bool,
     },
     /// Write a simulated dataset folder (conventions.md layout) with truth.json
     Simulate {
@@ -90,6 +93,9 @@ enum Command {
         /// TOML file with a [prior] table (f_px, c_px, k1, k2, k3, baseline_m, rot_deg: 1σ about nominal)
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Log every epoch's measurement counts, rejections and χ² to stderr
+        #[arg(short, long)]
+        verbose: bool,
     },
 }
 
@@ -107,10 +113,10 @@ type Result<T> = std::result::Result<T, String>;
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { seed, mode, init } => {
+        Command::Demo { seed, mode, init, verbose } => {
             let ds = simulate(&SimOptions::paper(seed));
             eprintln!("simulated the paper preset: seed {seed}, {} epochs, {} correspondences", ds.epochs.len(), ds.rows.len());
-            calibrate_dataset(&ds, mode, init, &PriorSigmas::default(), None, None)
+            calibrate_dataset(&ds, mode, init, &PriorSigmas::default(), None, None, verbose)
         }
         Command::Simulate { preset, seed, out, points, noise, outliers, epochs, bump_epoch, bump_deg } => {
             if preset != "paper" {
@@ -130,13 +136,13 @@ fn run(cli: Cli) -> Result<()> {
             eprintln!("wrote {}: {} epochs, {} correspondences", out.display(), ds.epochs.len(), ds.rows.len());
             Ok(())
         }
-        Command::Calibrate { dataset, mode, out, stream, init, config } => {
+        Command::Calibrate { dataset, mode, out, stream, init, config, verbose } => {
             let ds = Dataset::read(&dataset).map_err(|e| e.to_string())?;
             let prior = match config {
                 Some(p) => read_prior(&p)?,
                 None => PriorSigmas::default(),
             };
-            calibrate_dataset(&ds, mode, init, &prior, out.as_deref(), stream.as_deref())
+            calibrate_dataset(&ds, mode, init, &prior, out.as_deref(), stream.as_deref(), verbose)
         }
     }
 }
@@ -165,7 +171,7 @@ fn read_prior(path: &Path) -> Result<PriorSigmas> {
     Ok(f.prior)
 }
 
-fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSigmas, out: Option<&Path>, stream: Option<&Path>) -> Result<()> {
+fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSigmas, out: Option<&Path>, stream: Option<&Path>, verbose: bool) -> Result<()> {
     let mode = match mode {
         ModeArg::Full => Mode::Full,
         ModeArg::Paper => Mode::Paper,
@@ -196,9 +202,14 @@ fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSi
     if let Some(p) = out {
         write_atomic(p, &outcome.last.to_json_pretty())?;
     }
-    if std::env::var_os("SRECAL_EPOCHS").is_some() {
+    if verbose {
         for r in &outcome.reports {
-            eprintln!("{:?}", r.stats);
+            let s = &r.stats;
+            eprintln!(
+                "epoch {:4}: rows {:4} measurements {:4} accepted {:4} rejected parallax/depth/triangulation/gate {:?} chi2/dof {:.3} passes {}{}",
+                s.epoch, s.rows_in, s.measurements, s.accepted, s.rejected, s.chi2 / s.dof.max(1) as f64, s.passes,
+                if s.diverged { " DIVERGED: update undone" } else { "" }
+            );
         }
     }
     let rejected: usize = outcome.reports.iter().map(|r| r.stats.rejected.iter().sum::<usize>()).sum();

@@ -90,13 +90,16 @@ fn count<R>(trace: bool, f: impl FnOnce() -> R) -> (R, Counts) {
 
 const WARMUP: usize = 20;
 
-/// Correspondences per epoch: 300 optimised; unoptimised nalgebra indexing is ~50× slower,
-/// so debug builds use fewer (the code paths are the same, the count of epochs is kept).
-const POINTS: usize = if cfg!(debug_assertions) { 20 } else { 300 };
+/// Optimised: 140 epochs of 300 correspondences. Unoptimised, the estimator is ~100×
+/// slower (≈ 5 ms per correspondence and epoch, mostly `sre_rows`, `solve_pose` and
+/// `triangulate`), so debug builds use 12 correspondences and 100 counted epochs: the
+/// same code paths (gating needs ≥ 10 measurements), a few seconds per test.
+const POINTS: usize = if cfg!(debug_assertions) { 12 } else { 300 };
+const COUNTED: usize = if cfg!(debug_assertions) { 100 } else { 120 };
 
 fn dataset() -> &'static Dataset {
     static D: OnceLock<Dataset> = OnceLock::new();
-    D.get_or_init(|| simulate(&SimOptions { epochs: WARMUP + 120, points_per_epoch: POINTS, ..SimOptions::paper(7) }))
+    D.get_or_init(|| simulate(&SimOptions { epochs: WARMUP + COUNTED, points_per_epoch: POINTS, ..SimOptions::paper(7) }))
 }
 
 /// The estimator keeps its track buffers inline (megabytes): run on a big stack so that
@@ -107,15 +110,12 @@ fn on_big_stack<R: Send + 'static>(f: impl FnOnce() -> R + Send + 'static) -> R 
 
 fn steady_state(mode: Mode) {
     let (counted_epochs, c, accepted) = on_big_stack(move || {
-        let t0 = std::time::Instant::now();
         let ds = dataset();
-        eprintln!("sim {:?}", t0.elapsed());
         assert!(ds.epochs.len() >= WARMUP + 100);
         let mut est = Estimator::new(nominal_calibration(ds), config(ds, mode, &PriorSigmas::default()));
         for e in &ds.epochs[..WARMUP] {
             black_box(est.process(e.index, ds.rows_of(e.index)));
         }
-        eprintln!("warm {:?}", t0.elapsed());
         let steady = &ds.epochs[WARMUP..];
         let mut accepted = 0;
         let ((), c) = count(true, || {
@@ -125,7 +125,6 @@ fn steady_state(mode: Mode) {
                 black_box(rep);
             }
         });
-        eprintln!("all {:?}", t0.elapsed());
         (steady.len(), c, accepted)
     });
     assert!(counted_epochs >= 100);

@@ -25,8 +25,8 @@ fn main() {
     let tracks = collect_tracks(&ds);
     let true_poses: Vec<Pose> = truth.cameras.iter().map(|p| Pose { rot: p.rot, pos: p.pos }).collect();
     let nominal = nominal_calibration(&ds);
-    let bound = Batch::solve(truth.stereo.clone(), true_poses.clone(), &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 0);
-    let batch = Batch::solve(est.calibration().clone(), true_poses, &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 10);
+    let bound = Batch::solve(truth.stereo.clone(), true_poses.clone(), &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 0, false);
+    let batch = Batch::solve(est.calibration().clone(), true_poses, &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 10, false);
     let (sb, s0) = (batch.calib_sigma(), bound.calib_sigma());
     let diff = {
         let mut a = State::new(est.calibration().clone());

@@ -115,7 +115,7 @@ pub struct Record {
     pub pitch_deg: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub heading_deg: Option<f64>,
-    /// `$PASHR` heave (positive up… as the INS defines it).
+    /// `$PASHR` heave, with the sign the INS sends.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub heave_m: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -330,7 +330,7 @@ fn handle(line: &[u8], clock: &mut nmea::Clock, sum: &mut Summary, on_record: &m
             sum.count(rec.source);
             on_record(&rec);
         }
-        Err(why) => sum.reject(why),
+        Err(why) => { if std::env::var_os("GNSS_DEBUG").is_some() { eprintln!("DBG {why:?}: {}", String::from_utf8_lossy(line)) } sum.reject(why) }
     }
 }
 
@@ -338,13 +338,8 @@ fn handle(line: &[u8], clock: &mut nmea::Clock, sum: &mut Summary, on_record: &m
 pub fn decode(mut reader: impl Read, out: impl Write) -> io::Result<Summary> {
     let mut out = io::BufWriter::new(out);
     let mut decoder = Decoder::new();
+    // The callback cannot return an error: keep the first one and stop writing.
     let mut failed: Option<io::Error> = None;
-    let mut emit = |rec: &Record, out: &mut io::BufWriter<_>, failed: &mut Option<io::Error>| {
-        if failed.is_none() {
-            let res = serde_json::to_writer(&mut *out, rec).map_err(io::Error::from);
-            *failed = res.and_then(|()| out.write_all(b"\n")).err();
-        }
-    };
     let mut buf = [0u8; 8192];
     loop {
         let n = match reader.read(&mut buf) {
@@ -353,17 +348,29 @@ pub fn decode(mut reader: impl Read, out: impl Write) -> io::Result<Summary> {
             Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
             Err(e) => return Err(e),
         };
-        decoder.push(&buf[..n], |rec| emit(rec, &mut out, &mut failed));
+        decoder.push(&buf[..n], |rec| {
+            if failed.is_none() {
+                failed = write_line(&mut out, rec).err();
+            }
+        });
         if let Some(e) = failed.take() {
             return Err(e);
         }
     }
-    decoder.finish(|rec| emit(rec, &mut out, &mut failed));
-    if let Some(e) = failed {
-        return Err(e);
+    decoder.finish(|rec| {
+        if failed.is_none() {
+            failed = write_line(&mut out, rec).err();
+        }
+    });
+    match failed {
+        Some(e) => Err(e),
+        None => out.flush().map(|()| decoder.summary()),
     }
-    out.flush()?;
-    Ok(decoder.summary())
+}
+
+fn write_line(out: &mut impl Write, rec: &Record) -> io::Result<()> {
+    serde_json::to_writer(&mut *out, rec)?;
+    out.write_all(b"\n")
 }
 
 /// Comma-separated fields of a sentence body, read in order. Missing trailing fields read

@@ -2,7 +2,8 @@
 //! Its stateful `Nmea::parse` is never used: it panics on some valid GSV sequences.
 
 use super::{pashr, Record, Reject, Tag, TimeRef};
-use nmea::sentences::{FixType, RmcStatusOfFix};
+use nmea::sentences::FixType;
+use nmea::sentences::rmc::RmcStatusOfFix;
 use nmea::{Error, ParseResult};
 
 const DAY: f64 = 86_400.0;
@@ -124,13 +125,55 @@ pub(crate) fn decode(line: &[u8], clock: &mut Clock) -> Result<Record, Reject> {
     if !matches!(kind, Some("GGA" | "RMC" | "GLL" | "GNS" | "HDT" | "ZDA" | "GST" | "VTG")) {
         return Err(Reject::Unknown);
     }
-    let sentence = std::str::from_utf8(line).map_err(|_| Reject::Malformed)?;
+    let kind = kind.unwrap_or("");
+    let mut patched = [0u8; 128];
+    let sentence = match compatible(kind, body, &mut patched) {
+        Some(s) => s,
+        None => std::str::from_utf8(line).map_err(|_| Reject::Malformed)?,
+    };
     match nmea::parse_str(sentence) {
         Ok(parsed) => record(parsed, clock),
         Err(Error::Unknown(_) | Error::Unsupported(_) | Error::DisabledSentence) => Err(Reject::Unknown),
         Err(Error::ChecksumMismatch { .. }) => Err(Reject::BadChecksum),
+        // The crate rejects some no-fix forms (GNS `,,,,,NNNN`) on other fields.
+        Err(_) if position_field(kind, body) == Some("") => Err(Reject::NoFix),
         Err(_) => Err(Reject::Invalid),
     }
+}
+
+fn position_field<'a>(kind: &str, body: &'a str) -> Option<&'a str> {
+    let index = match kind {
+        "GGA" | "GNS" => 2,
+        "RMC" => 3,
+        "GLL" => 1,
+        _ => return None,
+    };
+    body.split(',').nth(index)
+}
+
+/// The crate wants forms that some receivers do not send: GLL without the trailing mode
+/// field (NMEA 2.x) and ZDA zone hours signed `+`. Rather than lose those, they are
+/// rewritten for it (same values, checksum recomputed) in `buf`.
+fn compatible<'a>(kind: &str, body: &str, buf: &'a mut [u8; 128]) -> Option<&'a str> {
+    let (head, tail) = match kind {
+        "GLL" if body.matches(',').count() == 6 => (body, ","),
+        "ZDA" => {
+            let zone = body.match_indices(',').nth(4)?.0 + 1;
+            (&body[..zone], body[zone..].strip_prefix('+')?)
+        }
+        _ => return None,
+    };
+    let n = head.len() + tail.len();
+    if n + 4 > buf.len() {
+        return None;
+    }
+    buf[0] = b'$';
+    buf[1..=head.len()].copy_from_slice(head.as_bytes());
+    buf[1 + head.len()..=n].copy_from_slice(tail.as_bytes());
+    let sum = buf[1..=n].iter().fold(0, |x, b| x ^ b);
+    let hex = b"0123456789ABCDEF";
+    buf[n + 1..n + 4].copy_from_slice(&[b'*', hex[usize::from(sum >> 4)], hex[usize::from(sum & 15)]]);
+    std::str::from_utf8(&buf[..n + 4]).ok()
 }
 
 fn record(parsed: ParseResult, clock: &mut Clock) -> Result<Record, Reject> {
