@@ -127,8 +127,10 @@ pub struct Estimator<C: CameraModel> {
     prior_mean: State<C>,
     tracks: Tracks,
     scratch: Box<Scratch>,
-    /// Recent median χ²/dof: widens the gate while the model is still far off.
+    /// How much wider than nominal the gates are while the model is still far off.
     gate_scale: f64,
+    /// The last pass changed the gate width.
+    rescaled: bool,
 }
 
 impl<C: CameraModel> Estimator<C> {
@@ -159,6 +161,7 @@ impl<C: CameraModel> Estimator<C> {
             tracks: Tracks::default(),
             scratch,
             gate_scale: f64::INFINITY,
+            rescaled: false,
         }
     }
 
@@ -220,6 +223,9 @@ impl<C: CameraModel> Estimator<C> {
             s.passes = pass + 1;
             stats.passes = pass + 1;
             let cost = s.cost;
+            if std::mem::take(&mut self.rescaled) {
+                last_cost = f64::INFINITY;
+            }
             if cost > last_cost * (1.0 + 1e-9) && scale > 1.0 / 16.0 {
                 // undo and halve: back to the point the step was taken from
                 scale *= 0.5;
@@ -365,9 +371,7 @@ impl<C: CameraModel> Estimator<C> {
                 Err(e) => Some(e),
             };
         }
-        if first {
-            self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
-        }
+        update_gate_scale(&mut self.gate_scale, &mut self.rescaled, &mut self.scratch.ratio[..nr], first);
         self.scratch.acc.rows = 0;
         for (i, t) in tracks.iter().enumerate() {
             let m = t.obs().len();
@@ -426,9 +430,7 @@ impl<C: CameraModel> Estimator<C> {
                     Err(e) => Some(e),
                 };
         }
-        if first {
-            self.gate_scale = median(&mut self.scratch.ratio[..nr]).unwrap_or(self.gate_scale);
-        }
+        update_gate_scale(&mut self.gate_scale, &mut self.rescaled, &mut self.scratch.ratio[..nr], first);
         let gate = self.gate(2);
         self.scratch.acc.rows = 0;
         let (cp, cc) = (pose(n - 2), pose(n - 1));
@@ -468,18 +470,32 @@ impl<C: CameraModel> Estimator<C> {
     }
 }
 
-/// The median χ²/dof of a pass sets how wide the gate is: while the model is far off
-/// every residual is large, and an absolute gate would reject everything.
-fn median(r: &mut [f64]) -> Option<f64> {
+/// How much wider than nominal the gate must be: while the model is far off every
+/// residual is large and an absolute gate would reject everything. The lower quartile of
+/// χ²/dof (about 0.65 for the degrees of freedom here) is used, not the median, so that
+/// even a majority of wrong matches cannot widen the gate for themselves.
+fn gate_scale(r: &mut [f64]) -> Option<f64> {
     if r.len() < 10 {
         return None;
     }
     r.sort_unstable_by(|a, b| a.total_cmp(b));
-    Some(r[r.len() / 2])
+    Some(r[r.len() / 4] / 0.65)
 }
 
 /// Rows batched per triangularisation: larger blocks amortise the passes over R.
 const BATCH: usize = 128;
+
+/// Re-estimate the gate width: always on an epoch's first pass, afterwards only when
+/// the model got clearly better (then cost comparisons restart: the gate changed).
+fn update_gate_scale(scale: &mut f64, rescaled: &mut bool, ratio: &mut [f64], first: bool) {
+    if let Some(g) = gate_scale(ratio) {
+        let g = g.max(1.0);
+        if first || g < 0.9 * scale.max(1.0) {
+            *rescaled = !first;
+            *scale = g;
+        }
+    }
+}
 
 /// Batches whitened rows into blocks of up to BATCH rows before triangularisation.
 struct Accumulator {

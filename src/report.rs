@@ -5,7 +5,7 @@ use crate::camera::{RadialCamera, NI};
 use crate::document::{CameraDoc, Document, HealthDoc, RotationDoc, StereoDoc, StereoSigma, SCHEMA};
 use crate::layout::{BASELINE, CALIB, LEFT, RIGHT, ROT_RL};
 use crate::health::SigmaSummary;
-use crate::metrics::map_error;
+use crate::metrics::{ideal_map_error, map_error};
 use nalgebra::SMatrix;
 use std::fmt::Write;
 
@@ -102,12 +102,14 @@ pub fn table(est: &Document, truth: Option<&Document>, paper: Option<&Document>,
         let (w, h) = size;
         let cams = |d: &Document| d.stereo_calibration(nominal_of(&nominal.0), nominal_of(&nominal.1));
         let (ce, ct) = (cams(est), cams(truth));
-        let _ = write!(s, "map error (px, RMS over the image): left {:.3}  right {:.3}", map_error(&ce.left, &ct.left, w, h), map_error(&ce.right, &ct.right, w, h));
-        if let Some(p) = paper {
-            let cp = cams(p);
-            let _ = write!(s, "   paper SRE2: left {:.3}  right {:.3}", map_error(&cp.left, &ct.left, w, h), map_error(&cp.right, &ct.right, w, h));
+        let cp = paper.map(cams);
+        for (name, f) in [("ray map", map_error as fn(&RadialCamera, &RadialCamera, u32, u32) -> f64), ("ideal-point map", ideal_map_error)] {
+            let _ = write!(s, "{name} error (px, RMS over the image): left {:.3}  right {:.3}", f(&ce.left, &ct.left, w, h), f(&ce.right, &ct.right, w, h));
+            if let Some(cp) = &cp {
+                let _ = write!(s, "   paper SRE2: left {:.3}  right {:.3}", f(&cp.left, &ct.left, w, h), f(&cp.right, &ct.right, w, h));
+            }
+            let _ = writeln!(s);
         }
-        let _ = writeln!(s);
     }
     s
 }

@@ -15,7 +15,7 @@ use srecal::chi2;
 use srecal::dataset::Dataset;
 use srecal::estimator::{Estimator, Mode};
 use srecal::layout::{CALIB, CALIB_DIM, CALIB_NAMES};
-use srecal::metrics::map_error;
+use srecal::metrics::{ideal_map_error, map_error};
 use srecal::offline::{calibrate, config, nominal_calibration, PriorSigmas};
 use srecal::pose::Pose;
 use srecal::reprojection::{triangulate, Geometry};
@@ -25,6 +25,7 @@ use srecal::state::State;
 
 struct Run {
     map: (f64, f64),
+    ideal: (f64, f64),
     within3: usize,
     worst: f64,
     ms: f64,
@@ -53,6 +54,7 @@ fn run(ds: &Dataset, truth: &SimTruth, mode: Mode, init: StereoCalibration) -> R
     let cal = out.estimator.calibration().clone();
     Run {
         map: (map_error(&cal.left, &truth.stereo.left, w, h), map_error(&cal.right, &truth.stereo.right, w, h)),
+        ideal: (ideal_map_error(&cal.left, &truth.stereo.left, w, h), ideal_map_error(&cal.right, &truth.stereo.right, w, h)),
         within3: z.iter().filter(|x| x.abs() <= 3.0).count(),
         worst: z.iter().fold(0.0, |a, x| a.max(x.abs())),
         ms: 1e3 * out.seconds / ds.epochs.len() as f64,
@@ -74,7 +76,7 @@ fn perturbed(ds: &Dataset) -> StereoCalibration {
 
 fn main() {
     let seeds: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(5);
-    println!("| seed | case | map L px | map R px | |err|/σ ≤ 3 | worst |err|/σ | ms/epoch |");
+    println!("| seed | case | ray map L/R px | ideal-point map L/R px | |err|/σ ≤ 3 | worst |err|/σ | ms/epoch |");
     println!("|---|---|---|---|---|---|---|");
     let (mut n3, mut n) = (0, 0);
     let mut paper_maps = Vec::new();
@@ -89,7 +91,7 @@ fn main() {
             ("paper, zero init", run(&ds, &truth, Mode::Paper, nominal_calibration(&ds))),
         ];
         for (name, r) in &cases {
-            println!("| {seed} | {name} | {:.3} | {:.3} | {}/{CALIB_DIM} | {:.2} | {:.2} |", r.map.0, r.map.1, r.within3, r.worst, r.ms);
+            println!("| {seed} | {name} | {:.3} / {:.3} | {:.3} / {:.3} | {}/{CALIB_DIM} | {:.2} | {:.2} |", r.map.0, r.map.1, r.ideal.0, r.ideal.1, r.within3, r.worst, r.ms);
             if name.starts_with("full") {
                 n3 += r.within3;
                 n += CALIB_DIM;

@@ -330,7 +330,7 @@ fn handle(line: &[u8], clock: &mut nmea::Clock, sum: &mut Summary, on_record: &m
             sum.count(rec.source);
             on_record(&rec);
         }
-        Err(why) => { if std::env::var_os("GNSS_DEBUG").is_some() { eprintln!("DBG {why:?}: {}", String::from_utf8_lossy(line)) } sum.reject(why) }
+        Err(why) => sum.reject(why),
     }
 }
 

@@ -68,7 +68,7 @@ fn days_from_civil(y: i64, m: u8, d: u8) -> Option<i64> {
 // (midnight, 1970-01-01).
 macro_rules! sod {
     ($time:expr) => {
-        $time.and_then(|t| t.signed_duration_since(Default::default()).num_nanoseconds()).map(|ns| ns as f64 * 1e-9)
+        $time.and_then(|t| t.signed_duration_since(Default::default()).num_nanoseconds()).map(|ns| ns as f64 / 1e9)
     };
 }
 macro_rules! days {
