@@ -1,5 +1,5 @@
-//! χ² quantiles for the gates (Wilson–Hilferty; within 1 % of the exact value for the
-//! degrees of freedom used here, 2..29, at p ≥ 0.99).
+//! χ² quantiles for the gates: exact for 2 degrees of freedom (the SRE pair), otherwise
+//! Wilson–Hilferty (within 1.5 % of the exact value for 5..29 dof at p ≥ 0.99).
 
 /// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e−9).
 pub fn normal_quantile(p: f64) -> f64 {
@@ -23,6 +23,9 @@ pub fn normal_quantile(p: f64) -> f64 {
 }
 
 pub fn quantile(dof: usize, p: f64) -> f64 {
+    if dof == 2 {
+        return -2.0 * (1.0 - p).ln();
+    }
     let k = dof as f64;
     let a = 2.0 / (9.0 * k);
     k * (1.0 - a + normal_quantile(p) * a.sqrt()).powi(3)
@@ -35,7 +38,7 @@ mod tests {
         // scipy.stats.chi2.ppf
         for &(dof, p, x) in &[(2, 0.999, 13.8155), (5, 0.999, 20.5150), (13, 0.999, 34.5282), (5, 0.99, 15.0863), (29, 0.999, 58.3012)] {
             let q = super::quantile(dof, p);
-            assert!((q - x).abs() / x < 0.02, "{dof} {p}: {q} vs {x}");
+            assert!((q - x).abs() / x < 0.015, "{dof} {p}: {q} vs {x}");
         }
     }
 }

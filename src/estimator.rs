@@ -103,16 +103,21 @@ pub struct EpochReport {
     pub finalised: Option<FinalPose>,
 }
 
-/// Per-measurement scratch of one pass.
+/// Per-measurement scratch of one pass; the per-measurement buffers hold exactly
+/// MAX_EPOCH_ROWS entries, allocated once.
 struct Scratch {
     block: Block,
     hp: SMatrix<f64, MAX_ROWS, 3>,
-    point: [Vector3<f64>; MAX_EPOCH_ROWS],
-    chi2: [f64; MAX_EPOCH_ROWS],
-    status: [Option<Reject>; MAX_EPOCH_ROWS],
-    sre: [SMatrix<f64, 2, { LOCAL + 1 }>; MAX_EPOCH_ROWS],
-    ratio: [f64; MAX_EPOCH_ROWS],
+    point: Box<[Vector3<f64>]>,
+    chi2: Box<[f64]>,
+    status: Box<[Option<Reject>]>,
+    sre: Box<[SMatrix<f64, 2, { LOCAL + 1 }>]>,
+    ratio: Box<[f64]>,
     acc: Accumulator,
+}
+
+fn buffer<T: Clone>(v: T) -> Box<[T]> {
+    vec![v; MAX_EPOCH_ROWS].into_boxed_slice()
 }
 
 pub struct Estimator<C: CameraModel> {
@@ -143,11 +148,11 @@ impl<C: CameraModel> Estimator<C> {
         let scratch = Box::new(Scratch {
             block: Block::zeros(),
             hp: SMatrix::zeros(),
-            point: [Vector3::zeros(); MAX_EPOCH_ROWS],
-            chi2: [0.0; MAX_EPOCH_ROWS],
-            status: [None; MAX_EPOCH_ROWS],
-            sre: [SMatrix::zeros(); MAX_EPOCH_ROWS],
-            ratio: [0.0; MAX_EPOCH_ROWS],
+            point: buffer(Vector3::zeros()),
+            chi2: buffer(0.0),
+            status: buffer(None),
+            sre: buffer(SMatrix::zeros()),
+            ratio: buffer(0.0),
             acc: Accumulator::default(),
         });
         Estimator {

@@ -126,7 +126,7 @@ pub fn triangulate<C: CameraModel>(
         if !point.iter().all(|x| x.is_finite()) {
             return Err(Reject::Triangulation);
         }
-        if step.norm() < 1e-9 * (1.0 + point.norm()) {
+        if step.norm() < 1e-7 * (1.0 + point.norm()) {
             break;
         }
     }

@@ -45,27 +45,30 @@ pub struct TrackCounts {
     pub duplicate: usize,
 }
 
+/// Fixed-capacity buffers, boxed so that the estimator stays small on the stack.
+type Buf<T> = Box<heapless::Vec<T, MAX_ROWS>>;
+
 pub struct Tracks {
-    alive: heapless::Vec<Track, MAX_ROWS>,
-    next: heapless::Vec<Track, MAX_ROWS>,
-    finished: heapless::Vec<Track, MAX_ROWS>,
-    retired: heapless::Vec<Key, MAX_ROWS>,
-    retired_next: heapless::Vec<Key, MAX_ROWS>,
-    continued: heapless::Vec<bool, MAX_ROWS>,
-    selected: heapless::Vec<(u32, u32), MAX_ROWS>,
+    alive: Buf<Track>,
+    next: Buf<Track>,
+    finished: Buf<Track>,
+    retired: Buf<Key>,
+    retired_next: Buf<Key>,
+    continued: Buf<bool>,
+    selected: Buf<(u32, u32)>,
     last_epoch: Option<u32>,
 }
 
 impl Default for Tracks {
     fn default() -> Self {
         Tracks {
-            alive: heapless::Vec::new(),
-            next: heapless::Vec::new(),
-            finished: heapless::Vec::new(),
-            retired: heapless::Vec::new(),
-            retired_next: heapless::Vec::new(),
-            continued: heapless::Vec::new(),
-            selected: heapless::Vec::new(),
+            alive: Box::default(),
+            next: Box::default(),
+            finished: Box::default(),
+            retired: Box::default(),
+            retired_next: Box::default(),
+            continued: Box::default(),
+            selected: Box::default(),
             last_epoch: None,
         }
     }
@@ -132,6 +135,9 @@ impl Tracks {
                 self.finished.push(*t).ok();
             }
         }
+        // newest first: consecutive tracks then share their first state column, and a
+        // batch of them triangularises from there rather than from the oldest pose
+        self.finished.sort_unstable_by_key(|t| core::cmp::Reverse(t.first_epoch));
         core::mem::swap(&mut self.alive, &mut self.next);
         core::mem::swap(&mut self.retired, &mut self.retired_next);
         counts

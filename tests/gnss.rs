@@ -58,11 +58,12 @@ fn novatel(start: char, body: &str) -> String {
     format!("{start}{body}*{:08x}", novatel_crc32(body.as_bytes()))
 }
 
-fn one(line: &str) -> Result<Record, Summary> {
+/// The record of a single line, or the counters that say why there is none.
+fn one(line: &str) -> Result<Record, Box<Summary>> {
     let (records, summary) = run(format!("{line}\r\n").as_bytes());
     match records.as_slice() {
         [r] => Ok(*r),
-        _ => Err(summary),
+        _ => Err(Box::new(summary)),
     }
 }
 
@@ -81,7 +82,8 @@ fn assert_sane(records: &[Record], s: &Summary, what: &str) {
             && r.heading_deg.is_none_or(|v| (0.0..360.0).contains(&v))
             && r.roll_deg.is_none_or(|v| (-180.0..=180.0).contains(&v))
             && r.pitch_deg.is_none_or(|v| (-90.0..=90.0).contains(&v))
-            && r.h_m.is_none_or(|v| v.abs() < 1e5)
+            && [r.h_m, r.h_msl_m, r.vel_n_mps, r.speed_mps].iter().all(|x| x.is_none_or(|v| v.abs() <= 1e5))
+            && r.course_deg.is_none_or(|v| (0.0..360.0).contains(&v))
             && r.lat_deg.is_some() == r.lon_deg.is_some()
             && r.t.is_some() == r.time_ref.is_some()
             && match (r.time_ref, r.t) {
@@ -121,7 +123,16 @@ fn every_capture_decodes_plausibly_in_any_chunking() {
             if path.extension().is_some_and(|e| e == "chk") {
                 continue; // gpsd's JSON output, decoded above only to show it does no harm
             }
-            let counts = [s.records, s.bad_checksums, s.unknown_sentences, s.no_fix, s.invalid_fields, s.malformed, s.junk_bytes, s.overlong_lines];
+            let counts = [
+                s.records,
+                s.bad_checksums,
+                s.unknown_sentences,
+                s.no_fix,
+                s.invalid_fields,
+                s.malformed,
+                s.junk_bytes,
+                s.overlong_lines,
+            ];
             for (t, c) in total.iter_mut().zip(counts) {
                 *t += c;
             }
@@ -139,7 +150,8 @@ fn sod_of(iso: &str) -> f64 {
 }
 
 fn unix_of(iso: &str) -> f64 {
-    let (y, m, d): (i64, i64, i64) = (iso[0..4].parse().unwrap(), iso[5..7].parse().unwrap(), iso[8..10].parse().unwrap());
+    let (y, m, d): (i64, i64, i64) =
+        (iso[0..4].parse().unwrap(), iso[5..7].parse().unwrap(), iso[8..10].parse().unwrap());
     let (y, m) = if m <= 2 { (y - 1, m + 9) } else { (y, m - 3) };
     let era = y.div_euclid(400);
     let yoe = y - era * 400;
@@ -269,7 +281,10 @@ fn novatel_published_examples() {
     let r = one(inspva).unwrap();
     assert_eq!((r.source, r.week, r.t), ("INSPVAA", Some(1264), Some(144_088.002284950)));
     assert_eq!((r.lat_deg, r.lon_deg, r.h_m), (Some(51.116827527), Some(-114.037738908), Some(401.191547167)));
-    assert_eq!((r.vel_n_mps, r.vel_e_mps, r.vel_u_mps), (Some(354.846489850), Some(108.429407241), Some(-10.837482850)));
+    assert_eq!(
+        (r.vel_n_mps, r.vel_e_mps, r.vel_u_mps),
+        (Some(354.846489850), Some(108.429407241), Some(-10.837482850))
+    );
     assert_eq!((r.roll_deg, r.pitch_deg, r.heading_deg), (Some(1.116219952), Some(-3.476059035), Some(7.372686190)));
     assert_eq!(r.status.unwrap().as_str(), "INS_ALIGNMENT_COMPLETE");
 
@@ -283,7 +298,10 @@ fn novatel_published_examples() {
     assert!(close(r.h_m, 1063.6093 - 16.9, 1e-9) && r.h_msl_m == Some(1063.6093));
     assert_eq!((r.roll_deg, r.pitch_deg, r.heading_deg), (Some(0.138023492), Some(0.069459386), Some(90.000923268)));
     assert_eq!((r.sd_n_m, r.sd_e_m, r.sd_d_m), (Some(0.9428), Some(0.6688), Some(1.4746)));
-    assert_eq!((r.sd_roll_deg, r.sd_pitch_deg, r.sd_heading_deg), (Some(0.944295466), Some(0.944567084), Some(1.000131845)));
+    assert_eq!(
+        (r.sd_roll_deg, r.sd_pitch_deg, r.sd_heading_deg),
+        (Some(0.944295466), Some(0.944567084), Some(1.000131845))
+    );
     assert_eq!((r.status.unwrap().as_str(), r.pos_type.unwrap().as_str()), ("INS_SOLUTION_GOOD", "INS_PSRSP"));
 
     // Public captures: an event mark with INS solution, and the short INSPVA form.
@@ -329,10 +347,10 @@ fn novatel_mark_time_and_hand_written_logs() {
     // A wrong CRC, a missing `;`, an unknown log and a short CRC are each counted.
     let good = novatel('#', body);
     let lines = [
-        good.replace("*", "0*"),                                   // body changed: bad CRC
-        novatel('#', &body.replace(';', ",")),                     // no header/data split
+        good.replace("*", "0*"),                                          // body changed: bad CRC
+        novatel('#', &body.replace(';', ",")),                            // no header/data split
         novatel('#', "RANGEA,COM1,0,77.5,FINESTEERING,1358,1.0,0,0,0;1"), // valid, unused
-        good[..good.len() - 2].to_string(),                        // CRC cut short
+        good[..good.len() - 2].to_string(),                               // CRC cut short
     ];
     let (records, s) = run(lines.join("\n").as_bytes());
     assert!(records.is_empty());
@@ -357,7 +375,8 @@ fn pashr_attitude_from_the_trimble_capture() {
 #[test]
 fn nmea_talkers_heights_and_dates() {
     for talker in ["GP", "GN", "GL", "GA", "BD", "GB"] {
-        let r = one(&nmea(&format!("{talker}GGA,092750.000,5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,"))).unwrap();
+        let r =
+            one(&nmea(&format!("{talker}GGA,092750.000,5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,"))).unwrap();
         assert_eq!((r.source, r.t, r.time_ref), ("GGA", Some(34_070.0), Some(TimeRef::UtcSod)));
         assert!(close(r.lat_deg, 53.0 + 21.6802 / 60.0, 1e-12) && close(r.lon_deg, -(6.0 + 30.3372 / 60.0), 1e-12));
         assert_eq!((r.h_m, r.h_msl_m, r.fix), (Some(61.7 + 55.2), Some(61.7), Some(1)));
@@ -401,7 +420,12 @@ fn nan_and_empty_fields() {
     assert_eq!(invalid(&nmea("PASHR,142509.000,,T,-0.624,0.245,,,,,,")), 1);
     assert_eq!(invalid(&nmea("PASHR,1425x9.000,179.885,T,-0.624,0.245,,,,,,")), 1);
     let pva = |lat: &str, ve: &str| {
-        novatel('%', &format!("INSPVASA,2083,374524.200;2083,374524.2,{lat},120.3,14.0,13.1,{ve},0.0,2.0,2.8,316.6,INS_SOLUTION_GOOD"))
+        novatel(
+            '%',
+            &format!(
+                "INSPVASA,2083,374524.200;2083,374524.2,{lat},120.3,14.0,13.1,{ve},0.0,2.0,2.8,316.6,INS_SOLUTION_GOOD"
+            ),
+        )
     };
     assert_eq!(one(&pva("31.5", "nan")).unwrap().vel_e_mps, None);
     assert_eq!(invalid(&pva("nan", "1.0")), 1);
@@ -426,7 +450,9 @@ fn framing_counts_junk_truncation_and_overlong_lines() {
     stream.extend_from_slice(format!("{}\n", gga.replace("61.7", "61.8")).as_bytes()); // bad checksum
     stream.extend_from_slice(format!("{}\n", nmea("GPGSV,1,1,01,05,40,083,46")).as_bytes()); // unknown
     stream.extend_from_slice(format!("{}\n", nmea("GPGGA,,,,,,0,00,,,M,,M,,")).as_bytes()); // no fix
-    stream.extend_from_slice(format!("{}\n", nmea("GPGGA,092750.000,9921.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,")).as_bytes()); // invalid
+    stream.extend_from_slice(
+        format!("{}\n", nmea("GPGGA,092750.000,9921.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,")).as_bytes(),
+    ); // invalid
     stream.extend_from_slice(b"# a comment\n"); // 11 junk bytes
     stream.extend_from_slice(format!("{gga}\x00{gga}").as_bytes()); // NUL ends a line; last has no line end
     let mut rng = StdRng::seed_from_u64(3);
@@ -460,7 +486,10 @@ fn random_bytes_never_panic() {
         nmea("GPGGA,092750.000,5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,"),
         nmea("GNRMC,092751.000,A,5321.6802,N,00630.3372,W,0.02,31.66,280511,,,A"),
         nmea("PASHR,142509.000,179.885,T,-0.624,0.245,,0.029,0.029,0.502,2,3"),
-        novatel('#', "INSPVAA,COM1,0,31.0,FINESTEERING,1264,144088.000,00040000,5615,1541;1264,144088.0,51.1,-114.0,401.1,0.1,0.2,0.3,1.1,-3.4,7.3,INS_SOLUTION_GOOD"),
+        novatel(
+            '#',
+            "INSPVAA,COM1,0,31.0,FINESTEERING,1264,144088.000,00040000,5615,1541;1264,144088.0,51.1,-114.0,401.1,0.1,0.2,0.3,1.1,-3.4,7.3,INS_SOLUTION_GOOD",
+        ),
     ];
     for round in 0..300 {
         let mut bytes: Vec<u8> = (0..rng.gen_range(0..3000))
@@ -477,8 +506,66 @@ fn random_bytes_never_panic() {
             bytes.splice(at..at, s.into_iter().chain(*b"\r\n"));
         }
         let (records, s) = run(&bytes);
-        if round % 50 == 0 { println!("FUZZ {s}"); }
         assert_sane(&records, &s, &format!("round {round}"));
         assert_eq!(run_chunked(&bytes, &mut rng), (records, s), "round {round}");
     }
 }
+
+/// Damaged fields behind valid checksums, so every parser (the nmea crate's included)
+/// sees garbage it cannot reject by checksum: real sentences with fields replaced by
+/// awkward tokens, and sentences of random characters.
+#[test]
+fn random_fields_with_valid_checksums_never_panic() {
+    let mut rng = StdRng::seed_from_u64(7);
+    let tokens = [
+        "", "nan", "NaN", "inf", "-inf", "-1", "999999", "12.5", "A", "V", "N", "x", "1e308", "-0", "+5", ".", "00",
+        "2359", "T",
+    ];
+    let templates = [
+        "GPGGA,092750.000,5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,",
+        "GNRMC,092751.000,A,5321.6802,N,00630.3372,W,0.02,31.66,280511,,,A",
+        "GPGLL,5321.6802,N,00630.3372,W,092751.000,A,A",
+        "GNGNS,092751.00,5321.6802,N,00630.3372,W,AN,08,1.0,61.7,55.2,,",
+        "GPZDA,092751.00,28,05,2011,00,00",
+        "GPGST,092751.00,1.2,0.9,0.8,45.0,0.9,0.8,1.7",
+        "GPVTG,31.66,T,,M,0.02,N,0.04,K,A",
+        "GPHDT,274.07,T",
+        "PASHR,142509.000,179.885,T,-0.624,0.245,0.1,0.029,0.029,0.502,2,3",
+        "#INSPVAA,COM1,0,31.0,FINESTEERING,1264,144088.000,00040000,5615,1541;1264,144088.0,51.1,-114.0,401.1,0.1,0.2,0.3,1.1,-3.4,7.3,INS_SOLUTION_GOOD",
+        "#INSPVAXA,COM1,0,73.5,FINESTEERING,1695,309428.000,00000040,4e77,43562;INS_SOLUTION_GOOD,INS_PSRSP,51.1,-114.0,1063.6,-16.9,0.0,0.0,0.0,0.1,0.1,90.0,0.9,0.6,1.4,0.04,0.05,0.05,0.9,0.9,1.0,3,0",
+        "#BESTPOSA,ICOM1,0,80.0,FINESTEERING,1957,339804.750,00000800,7145,6938;SOL_COMPUTED,SINGLE,29.4,-98.6,255.7,-26.0,WGS84,2.1,2.2,4.1,\"\",0.000,0.000,8,8,8,0,0,02,00,01",
+        "#MARK1TIMEA,COM1,0,77.5,FINESTEERING,1358,422621.000,00000000,292e,2214;1358,422621.0000005,-1.3e-08,7.8e-08,-14.0,VALID",
+        "%INSPVASA,2083,374524.200;2083,374524.2,31.5,120.3,13.9,13.1,-12.9,0.0,2.0,2.8,316.6,INS_SOLUTION_GOOD",
+    ];
+    let alphabet = b"0123456789.,,,,;-+NSEWATVMKnaife";
+    let (mut records, mut invalid) = (0, 0);
+    for round in 0..20_000 {
+        let template = templates[rng.gen_range(0..templates.len())];
+        let (start, body) = match template.as_bytes()[0] {
+            b'#' | b'%' => (template.chars().next().unwrap(), &template[1..]),
+            _ => ('$', template),
+        };
+        let body: String = if round % 4 == 0 {
+            let name = body.split(',').next().unwrap();
+            let noise: String =
+                (0..rng.gen_range(0..100)).map(|_| alphabet[rng.gen_range(0..alphabet.len())] as char).collect();
+            format!("{name},{noise}")
+        } else {
+            let mut fields: Vec<&str> = body.split(',').collect();
+            for _ in 0..rng.gen_range(1..4) {
+                let i = rng.gen_range(1..fields.len());
+                fields[i] = tokens[rng.gen_range(0..tokens.len())];
+            }
+            fields.truncate(rng.gen_range(1..=fields.len() + 2).min(fields.len()));
+            fields.join(",")
+        };
+        let line = if start == '$' { nmea(&body) } else { novatel(start, &body) };
+        let (r, s) = run(line.as_bytes());
+        assert_sane(&r, &s, &line);
+        assert_eq!((s.lines, s.bad_checksums), (1, 0), "{line}");
+        records += s.records;
+        invalid += s.invalid_fields;
+    }
+    assert!(records > 1000 && invalid > 3000, "{records} records, {invalid} invalid");
+}
+

@@ -7,8 +7,9 @@
 //! parser (rather than dropping it) keeps a complete sentence that merely lost its line
 //! end. `%` does not, as it may appear in text. Everything outside lines is junk.
 
-/// Longest line kept, in bytes without the line end. Real sentences stay far below it
-/// (NMEA allows 82, NovAtel INSPVAXA is about 300).
+/// Longest line kept, in bytes without the line end. The sentences decoded here stay far
+/// below it (NMEA allows 82, NovAtel INSPVAXA is about 300); longer NovAtel logs (RANGEA…)
+/// are not decoded anyway.
 pub const MAX_LINE: usize = 512;
 
 pub(crate) struct Framer {

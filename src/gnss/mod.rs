@@ -143,12 +143,12 @@ pub struct Record {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sd_heading_deg: Option<f64>,
     /// GGA fix quality (0 invalid, 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK float, 6 dead
-    /// reckoning, …); `$PASHR` GPS quality (0 none, 1 autonomous/differential, 2 RTK).
+    /// reckoning, …); `$PASHR` heading aiding flag (0 none, 1 GNSS, 2 GNSS + GAMS).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fix: Option<u8>,
     /// The receiver's own validity word: RMC/GLL `A`/`D`/`V`, NovAtel solution or INS
-    /// status, MARKnTIME clock status, `$PASHR` alignment status digit. Records are passed
-    /// on whatever it says: filtering is the consumer's choice.
+    /// status, MARKnTIME clock status, `$PASHR` last flag (Applanix: IMU `0` out, `1`
+    /// fine). Records are passed on whatever it says: filtering is the consumer's choice.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub status: Option<Tag>,
     /// NovAtel position type (`SINGLE`, `INS_RTKFIXED`, …).
@@ -161,22 +161,34 @@ impl Record {
         Record { source, ..Record::default() }
     }
 
-    /// Range checks, so that a corrupt-but-checksummed field cannot pass as a fix.
-    /// Heading is wrapped into [0, 360) rather than rejected: 360.0 is a common print.
+    /// Range checks, so that a corrupt-but-checksummed field cannot pass as a fix: angles,
+    /// heights within ±100 km and speeds within 10 km/s (beyond is no vehicle), sigmas
+    /// not negative, times within a day, a week or 1980–2100. Heading and course are
+    /// wrapped into [0, 360) rather than rejected: 360.0 is a common print.
     fn checked(mut self) -> Result<Record, Reject> {
         let within = |x: Option<f64>, lo: f64, hi: f64| x.is_none_or(|v| (lo..=hi).contains(&v));
+        let all = |xs: &[Option<f64>], lo: f64, hi: f64| xs.iter().all(|&x| within(x, lo, hi));
         let sds = [self.sd_n_m, self.sd_e_m, self.sd_d_m, self.sd_roll_deg, self.sd_pitch_deg, self.sd_heading_deg];
         let ok = within(self.lat_deg, -90.0, 90.0)
             && within(self.lon_deg, -180.0, 180.0)
             && within(self.roll_deg, -180.0, 180.0)
             && within(self.pitch_deg, -90.0, 90.0)
-            && within(self.heading_deg, -360.0, 720.0)
-            && sds.iter().all(|&s| within(s, 0.0, f64::MAX))
-            && (self.time_ref != Some(TimeRef::GpsSow) || within(self.t, 0.0, 604_800.0));
+            && all(&[self.heading_deg, self.course_deg], -360.0, 720.0)
+            && all(&[self.h_m, self.h_msl_m, self.heave_m], -1e5, 1e5)
+            && all(&[self.vel_n_mps, self.vel_e_mps, self.vel_u_mps], -1e4, 1e4)
+            && within(self.speed_mps, 0.0, 1e4)
+            && all(&sds, 0.0, f64::MAX)
+            && match self.time_ref {
+                Some(TimeRef::UtcSod) => within(self.t, 0.0, 86_401.0),
+                Some(TimeRef::UtcUnix) => within(self.t, 315_964_800.0, 4_102_444_800.0), // 1980–2100
+                Some(TimeRef::GpsSow) => within(self.t, 0.0, 604_800.0),
+                None => true,
+            };
         if !ok {
             return Err(Reject::Invalid);
         }
         self.heading_deg = self.heading_deg.map(|h| h.rem_euclid(360.0));
+        self.course_deg = self.course_deg.map(|h| h.rem_euclid(360.0));
         Ok(self)
     }
 }
@@ -189,7 +201,8 @@ enum Reject {
     BadChecksum,
     /// A valid sentence or log of a type that yields no record.
     Unknown,
-    /// A valid position/heading sentence that says "no fix" (empty position).
+    /// A valid sentence with nothing in it: no position (no fix), no heading, time,
+    /// sigmas or course.
     NoFix,
     /// A supported type with a field that does not parse, is out of range, or is
     /// missing/NaN where the record needs it.
@@ -209,7 +222,8 @@ pub struct Summary {
     /// Valid sentences of a type that yields no record (GSV, GSA, TXT, proprietary, AIS,
     /// NovAtel TIMEA, …). Not an error.
     pub unknown_sentences: u64,
-    /// Valid position sentences without a position (receiver has no fix).
+    /// Valid sentences with an empty payload: no position (the receiver has no fix), or
+    /// no heading, time, sigmas or course.
     pub no_fix: u64,
     /// Supported sentences rejected for a bad, out-of-range or missing field (including
     /// NMEA sentences over the nmea crate's 102-character limit).
@@ -315,13 +329,14 @@ impl Decoder {
 
 fn handle(line: &[u8], clock: &mut nmea::Clock, sum: &mut Summary, on_record: &mut impl FnMut(&Record)) {
     let line = line.trim_ascii_end();
+    let Some(&start) = line.first() else { return }; // the framer never hands out empty lines
     // `#` and `%` open NovAtel logs only when a log name follows; `# comment` is text.
-    if matches!(line[0], b'#' | b'%') && !line.get(1).is_some_and(u8::is_ascii_uppercase) {
+    if matches!(start, b'#' | b'%') && !line.get(1).is_some_and(u8::is_ascii_uppercase) {
         sum.junk_bytes += line.len() as u64;
         return;
     }
     sum.lines += 1;
-    let parsed = match line[0] {
+    let parsed = match start {
         b'#' | b'%' => novatel::decode(line),
         _ => nmea::decode(line, clock),
     };

@@ -1,7 +1,7 @@
 //! NMEA 0183 sentences through the nmea crate's sentence-level parser (`nmea::parse_str`).
 //! Its stateful `Nmea::parse` is never used: it panics on some valid GSV sequences.
 
-use super::{pashr, Record, Reject, Tag, TimeRef};
+use super::{Record, Reject, Tag, TimeRef, pashr};
 use nmea::sentences::FixType;
 use nmea::sentences::rmc::RmcStatusOfFix;
 use nmea::{Error, ParseResult};
@@ -97,7 +97,7 @@ fn widen(x: Option<f32>) -> Option<f64> {
 }
 
 /// `$body*hh` → body, after checking the XOR checksum of the bytes between `$` and `*`.
-pub(crate) fn verify(line: &[u8]) -> Result<&str, Reject> {
+fn verify(line: &[u8]) -> Result<&str, Reject> {
     let star = line.iter().rposition(|&b| b == b'*').ok_or(Reject::Malformed)?;
     let hex = std::str::from_utf8(&line[star + 1..]).map_err(|_| Reject::Malformed)?;
     if hex.len() != 2 {
@@ -121,11 +121,14 @@ pub(crate) fn decode(line: &[u8], clock: &mut Clock) -> Result<Record, Reject> {
         return pashr::decode(body, clock);
     }
     // Any two-character talker; only the types we turn into records go to the crate.
-    let kind = address.get(2..).filter(|_| address.len() == 5 && !address.starts_with('P'));
-    if !matches!(kind, Some("GGA" | "RMC" | "GLL" | "GNS" | "HDT" | "ZDA" | "GST" | "VTG")) {
-        return Err(Reject::Unknown);
-    }
-    let kind = kind.unwrap_or("");
+    let kind = match address.get(2..) {
+        Some(kind @ ("GGA" | "RMC" | "GLL" | "GNS" | "HDT" | "ZDA" | "GST" | "VTG"))
+            if address.len() == 5 && !address.starts_with('P') =>
+        {
+            kind
+        }
+        _ => return Err(Reject::Unknown),
+    };
     let mut patched = [0u8; 128];
     let sentence = match compatible(kind, body, &mut patched) {
         Some(s) => s,
@@ -215,7 +218,9 @@ fn record(parsed: ParseResult, clock: &mut Clock) -> Result<Record, Reject> {
         ParseResult::ZDA(z) => {
             r = Record::new("ZDA");
             let day = match (z.year, z.month, z.day) {
-                (Some(y), Some(m), Some(d)) => days_from_civil(i64::from(y), m, d),
+                // A wrong date would date every later sentence: only plausible years.
+                (Some(y @ 1980..=2099), Some(m), Some(d)) => days_from_civil(i64::from(y), m, d),
+                (Some(_), Some(_), Some(_)) => return Err(Reject::Invalid),
                 _ => None,
             };
             (r.t, r.time_ref) = clock.time(Some(sod!(z.utc_time).ok_or(Reject::NoFix)?), day);

@@ -52,13 +52,12 @@ pub(crate) fn decode(line: &[u8]) -> Result<Record, Reject> {
     if line[0] == b'#' {
         h.skip(4); // port, sequence, idle time, time status
     }
-    let header_time = (h.text(), h.num());
     let mut d = Fields::new(data);
     match name {
         "INSPVAA" => pva(Record::new("INSPVAA"), &mut d),
         "INSPVASA" => pva(Record::new("INSPVASA"), &mut d),
-        "INSPVAXA" => inspvax(gps_time(Record::new("INSPVAXA"), header_time)?, &mut d),
-        "BESTPOSA" => bestpos(gps_time(Record::new("BESTPOSA"), header_time)?, &mut d),
+        "INSPVAXA" => inspvax(gps_time(Record::new("INSPVAXA"), &mut h)?, &mut d),
+        "BESTPOSA" => bestpos(gps_time(Record::new("BESTPOSA"), &mut h)?, &mut d),
         _ => {
             if let Some(n) = MARK_TIME.iter().position(|&m| m == name) {
                 mark_time(Record { mark: Some(n as u8 + 1), ..Record::new(MARK_TIME[n]) }, &mut d)
@@ -71,10 +70,10 @@ pub(crate) fn decode(line: &[u8]) -> Result<Record, Reject> {
     }
 }
 
-/// GPS week and seconds of week; both required.
-fn gps_time(mut r: Record, (week, sow): (&str, Result<Option<f64>, Reject>)) -> Result<Record, Reject> {
-    r.week = Some(week.parse().map_err(|_| Reject::Invalid)?);
-    r.t = Some(sow?.ok_or(Reject::Invalid)?);
+/// The next two fields, GPS week and seconds of week; both required.
+fn gps_time(mut r: Record, f: &mut Fields) -> Result<Record, Reject> {
+    r.week = Some(f.text().parse().map_err(|_| Reject::Invalid)?);
+    r.t = Some(f.req()?);
     r.time_ref = Some(TimeRef::GpsSow);
     Ok(r)
 }
@@ -82,8 +81,7 @@ fn gps_time(mut r: Record, (week, sow): (&str, Result<Option<f64>, Reject>)) -> 
 /// INSPVA, INSPVAS and MARKnPVA bodies: `week,seconds,lat,lon,height,vn,ve,vu,roll,
 /// pitch,azimuth,status`; height is ellipsoidal, the time is the solution's own.
 fn pva(r: Record, d: &mut Fields) -> Result<Record, Reject> {
-    let time = (d.text(), d.num());
-    let mut r = gps_time(r, time)?;
+    let mut r = gps_time(r, d)?;
     (r.lat_deg, r.lon_deg, r.h_m) = (Some(d.req()?), Some(d.req()?), Some(d.req()?));
     (r.vel_n_mps, r.vel_e_mps, r.vel_u_mps) = (d.num()?, d.num()?, d.num()?);
     (r.roll_deg, r.pitch_deg, r.heading_deg) = (Some(d.req()?), Some(d.req()?), Some(d.req()?));
@@ -120,8 +118,7 @@ fn bestpos(mut r: Record, d: &mut Fields) -> Result<Record, Reject> {
 /// receiver-clock time of the mark as sent; the clock offset (nanoseconds once the
 /// receiver is FINESTEERING) is not applied.
 fn mark_time(r: Record, d: &mut Fields) -> Result<Record, Reject> {
-    let time = (d.text(), d.num());
-    let mut r = gps_time(r, time)?;
+    let mut r = gps_time(r, d)?;
     d.skip(3);
     r.status = d.tag();
     Ok(r)

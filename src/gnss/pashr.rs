@@ -1,14 +1,18 @@
 //! Trimble/Applanix `$PASHR` attitude, parsed by hand (the nmea crate lacks it):
 //!
-//! `$PASHR,hhmmss.sss,heading,T,roll,pitch,heave,roll_acc,pitch_acc,heading_acc,gps_q,ins*hh`
+//! `$PASHR,hhmmss.sss,heading,T,roll,pitch,heave,roll_acc,pitch_acc,heading_acc,aiding,imu*hh`
 //!
-//! Heading is true, roll positive right side down, pitch positive bow up: the project's
-//! conventions already, so values pass through. The accuracies (1σ, degrees) become
-//! `sd_*_deg`; heave, accuracies and the two flags may be empty. Ashtech receivers use
-//! the same address for other messages (`$PASHR,ARR,…`, `$PASHR,BTS,…`): a first field
-//! that is a word marks those, and they count as unknown.
+//! Applanix (POS MV) gives the angles in its vessel frame (x fore, y starboard, z down):
+//! true heading, roll positive starboard down, pitch positive bow up. With the
+//! Tait-Bryan setting these are the project's Rz·Ry·Rx angles and pass through; the
+//! alternative TSS setting defines roll and pitch differently (they differ at large
+//! angles), which the sentence does not say. Accuracies (degrees) become `sd_*_deg`, the
+//! aiding flag (0 none, 1 GNSS, 2 GNSS + GAMS) `fix`, the IMU flag (0 out, 1 fine)
+//! `status`; heave, accuracies and flags may be empty. Ashtech receivers use the same
+//! address for other messages (`$PASHR,ARR,…`, `$PASHR,BTS,…`): a first field that is a
+//! word marks those, and they count as unknown.
 
-use super::nmea::{parse_hms, Clock};
+use super::nmea::{Clock, parse_hms};
 use super::{Fields, Record, Reject};
 
 /// `body` is the checksummed text between `$` and `*`, starting `PASHR,`.
