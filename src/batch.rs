@@ -6,10 +6,10 @@
 use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
 use crate::dataset::Dataset;
-use crate::layout::{pose, CALIB, CALIB_DIM, N, POSE_DIM};
+use crate::layout::{CALIB, CALIB_DIM, N, POSE_DIM, pose};
 use crate::pose::Pose;
-use crate::reprojection::{project_out, residuals, triangulate, Columns, Geometry};
-use crate::srif::{Block, StateVec, MAX_ROWS};
+use crate::reprojection::{Columns, Geometry, project_out, residuals, triangulate};
+use crate::srif::{Block, MAX_ROWS, StateVec};
 use crate::state::{Slot, State};
 use crate::tracks::{Track, Tracks};
 use nalgebra::{DMatrix, DVector, SMatrix};
@@ -46,7 +46,12 @@ impl<C: CameraModel> Batch<C> {
     }
 
     /// Linearise every track at the current estimate; returns (information, gradient).
-    fn linearise(&mut self, tracks: &[Track], sigma: f64, prior: &SMatrix<f64, CALIB_DIM, 1>) -> DVector<f64> {
+    fn linearise(
+        &mut self,
+        tracks: &[Track],
+        sigma: f64,
+        prior: &SMatrix<f64, CALIB_DIM, 1>,
+    ) -> DVector<f64> {
         let n = self.dim();
         let mut info = DMatrix::zeros(n, n);
         let mut grad = DVector::zeros(n);
@@ -72,8 +77,14 @@ impl<C: CameraModel> Batch<C> {
                 continue;
             }
             let fixed: Vec<bool> = (0..m).map(|j| e0 + j == 0).collect();
-            let cols = Columns { pose0: 0, fixed: &fixed };
-            let Ok(rows) = residuals(&self.cal, poses, t.obs(), &p, &cols, &mut block, &mut hp) else { continue };
+            let cols = Columns {
+                pose0: 0,
+                fixed: &fixed,
+            };
+            let Ok(rows) = residuals(&self.cal, poses, t.obs(), &p, &cols, &mut block, &mut hp)
+            else {
+                continue;
+            };
             let (out, c) = project_out(&mut block, &mut hp, rows, 0, sigma);
             chi2 += c;
             used += 1;
@@ -111,14 +122,22 @@ impl<C: CameraModel> Batch<C> {
     fn retract(&mut self, d: &DVector<f64>) {
         let mut s = State::new(self.cal.clone());
         let mut v = StateVec::zeros();
-        v.fixed_rows_mut::<CALIB_DIM>(CALIB).copy_from(&d.rows(0, CALIB_DIM));
+        v.fixed_rows_mut::<CALIB_DIM>(CALIB)
+            .copy_from(&d.rows(0, CALIB_DIM));
         s.retract(&v);
         self.cal = s.cal;
         for (k, p) in self.poses.iter_mut().enumerate().skip(1) {
             let mut st = State::new(self.cal.clone());
-            st.slots.push(Slot { epoch: k as u32, pose: *p, fixed: false }).ok();
+            st.slots
+                .push(Slot {
+                    epoch: k as u32,
+                    pose: *p,
+                    fixed: false,
+                })
+                .ok();
             let mut v = StateVec::zeros();
-            v.fixed_rows_mut::<POSE_DIM>(pose(0)).copy_from(&d.rows(CALIB_DIM + POSE_DIM * (k - 1), POSE_DIM));
+            v.fixed_rows_mut::<POSE_DIM>(pose(0))
+                .copy_from(&d.rows(CALIB_DIM + POSE_DIM * (k - 1), POSE_DIM));
             st.retract(&v);
             *p = st.slots[0].pose;
         }
@@ -136,7 +155,13 @@ impl<C: CameraModel> Batch<C> {
         iterations: usize,
         freeze_calib: bool,
     ) -> Batch<C> {
-        let mut b = Batch { cal, poses, info: DMatrix::zeros(0, 0), chi2: 0.0, used: 0 };
+        let mut b = Batch {
+            cal,
+            poses,
+            info: DMatrix::zeros(0, 0),
+            chi2: 0.0,
+            used: 0,
+        };
         for _ in 0..iterations {
             let mut g = b.linearise(tracks, sigma, prior);
             // prior pull towards its mean, in the calibration block
@@ -148,12 +173,17 @@ impl<C: CameraModel> Batch<C> {
             for i in 0..CALIB_DIM {
                 g[i] -= e[CALIB + i] / (prior[i] * prior[i]);
             }
-            let Some(ch) = b.info.clone().cholesky() else { break };
+            let Some(ch) = b.info.clone().cholesky() else {
+                break;
+            };
             let mut d = ch.solve(&g);
             if freeze_calib {
                 // poses only: the calibration block of the step is zero, poses re-solved
                 let n = b.dim();
-                let ip = b.info.view((CALIB_DIM, CALIB_DIM), (n - CALIB_DIM, n - CALIB_DIM)).into_owned();
+                let ip = b
+                    .info
+                    .view((CALIB_DIM, CALIB_DIM), (n - CALIB_DIM, n - CALIB_DIM))
+                    .into_owned();
                 let Some(cp) = ip.cholesky() else { break };
                 let dp = cp.solve(&g.rows(CALIB_DIM, n - CALIB_DIM).into_owned());
                 d.fill(0.0);
@@ -175,7 +205,12 @@ impl<C: CameraModel> Batch<C> {
 
     /// Marginal 1σ of the calibration block (internal units).
     pub fn calib_sigma(&self) -> SMatrix<f64, CALIB_DIM, 1> {
-        let cov = self.info.clone().cholesky().map(|c| c.inverse()).unwrap_or_else(|| DMatrix::from_element(self.dim(), self.dim(), f64::NAN));
+        let cov = self
+            .info
+            .clone()
+            .cholesky()
+            .map(|c| c.inverse())
+            .unwrap_or_else(|| DMatrix::from_element(self.dim(), self.dim(), f64::NAN));
         SMatrix::from_fn(|i, _| cov[(i, i)].sqrt())
     }
 }

@@ -67,7 +67,14 @@ pub fn paper_truth(nominal: Nominal) -> StereoCalibration {
 /// The paper's own SRE2 estimates (Tables 3–5), mapped like [`paper_truth`].
 pub fn paper_sre2(nominal: Nominal) -> StereoCalibration {
     let cam = |df: f64, dcx: f64, dcy: f64, k1: f64, k2: f64, k3: f64| {
-        let q = RadialParams { f: nominal.f0 + df, cx: nominal.cx0 + dcx, cy: nominal.cy0 + dcy, k1, k2, k3 };
+        let q = RadialParams {
+            f: nominal.f0 + df,
+            cx: nominal.cx0 + dcx,
+            cy: nominal.cy0 + dcy,
+            k1,
+            k2,
+            k3,
+        };
         RadialCamera::from_params(nominal.f0, nominal.cx0, nominal.cy0, &q)
     };
     StereoCalibration {

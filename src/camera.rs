@@ -60,7 +60,12 @@ pub struct RadialParams {
 
 impl RadialCamera {
     pub fn nominal(f0: f64, cx0: f64, cy0: f64) -> Self {
-        RadialCamera { f0, cx0, cy0, p: Intrinsics::zeros() }
+        RadialCamera {
+            f0,
+            cx0,
+            cy0,
+            p: Intrinsics::zeros(),
+        }
     }
 
     pub fn from_params(f0: f64, cx0: f64, cy0: f64, q: &RadialParams) -> Self {
@@ -101,7 +106,14 @@ impl RadialCamera {
 
     /// File-unit sigmas → internal units.
     pub fn sigma_from_params(f0: f64, s: &RadialParams) -> Intrinsics {
-        Intrinsics::from([s.f, s.cx, s.cy, s.k1 * f0.powi(2), s.k2 * f0.powi(4), s.k3 * f0.powi(6)])
+        Intrinsics::from([
+            s.f,
+            s.cx,
+            s.cy,
+            s.k1 * f0.powi(2),
+            s.k2 * f0.powi(4),
+            s.k3 * f0.powi(6),
+        ])
     }
 
     pub fn f(&self) -> f64 {
@@ -128,7 +140,11 @@ impl RadialCamera {
         let (k, dk) = self.radial(rho2);
         let g = 1.0 - k;
         let m_w = Matrix2::identity() * g - (w * w.transpose()) * (2.0 * dk * s2);
-        let m_q = SMatrix::<f64, 2, 3>::from_columns(&[-w * rho2, -w * rho2 * rho2, -w * rho2 * rho2 * rho2]);
+        let m_q = SMatrix::<f64, 2, 3>::from_columns(&[
+            -w * rho2,
+            -w * rho2 * rho2,
+            -w * rho2 * rho2 * rho2,
+        ]);
         (w * g, m_w, m_q)
     }
 
@@ -174,7 +190,11 @@ impl CameraModel for RadialCamera {
         d_param[(2, 0)] = s;
         d_param.fixed_view_mut::<2, 2>(0, 1).copy_from(&(-m_w * s));
         d_param.fixed_view_mut::<2, 3>(0, 3).copy_from(&(m_q * s));
-        Unprojection { ray, d_pixel, d_param }
+        Unprojection {
+            ray,
+            d_pixel,
+            d_param,
+        }
     }
 
     fn project(&self, point: &Vector3<f64>) -> Option<Projection> {
@@ -187,13 +207,20 @@ impl CameraModel for RadialCamera {
         let w = self.distort(&(xn * f))?;
         let (_, m_w, m_q) = self.ideal(&w);
         let inv = m_w.try_inverse()?;
-        let dm_dpoint = SMatrix::<f64, 2, 3>::new(f / z, 0.0, -f * xn.x / z, 0.0, f / z, -f * xn.y / z);
+        let dm_dpoint =
+            SMatrix::<f64, 2, 3>::new(f / z, 0.0, -f * xn.x / z, 0.0, f / z, -f * xn.y / z);
         let mut d_param = SMatrix::<f64, 2, NI>::zeros();
         d_param.set_column(0, &(inv * xn));
         d_param[(0, 1)] = 1.0;
         d_param[(1, 2)] = 1.0;
-        d_param.fixed_view_mut::<2, 3>(0, 3).copy_from(&(-inv * m_q));
-        Some(Projection { pixel: self.centre() + w, d_point: inv * dm_dpoint, d_param })
+        d_param
+            .fixed_view_mut::<2, 3>(0, 3)
+            .copy_from(&(-inv * m_q));
+        Some(Projection {
+            pixel: self.centre() + w,
+            d_point: inv * dm_dpoint,
+            d_param,
+        })
     }
 
     fn params(&self) -> Intrinsics {
@@ -210,7 +237,14 @@ mod tests {
     use super::*;
 
     fn truth() -> RadialCamera {
-        let q = RadialParams { f: 684.2, cx: 322.0, cy: 236.5, k1: 5e-7, k2: 4e-13, k3: 4.5e-19 };
+        let q = RadialParams {
+            f: 684.2,
+            cx: 322.0,
+            cy: 236.5,
+            k1: 5e-7,
+            k2: 4e-13,
+            k3: 4.5e-19,
+        };
         RadialCamera::from_params(686.2, 319.5, 239.5, &q)
     }
 
@@ -224,7 +258,13 @@ mod tests {
     #[test]
     fn project_inverts_unproject() {
         let c = truth();
-        for &(u, v) in &[(0.0, 0.0), (639.0, 479.0), (319.5, 239.5), (100.0, 400.0), (600.0, 20.0)] {
+        for &(u, v) in &[
+            (0.0, 0.0),
+            (639.0, 479.0),
+            (319.5, 239.5),
+            (100.0, 400.0),
+            (600.0, 20.0),
+        ] {
             let px = Vector2::new(u, v);
             let ray = c.unproject(&px).ray;
             let back = c.project(&(ray * 17.0)).unwrap().pixel;
@@ -247,8 +287,13 @@ mod tests {
         let un = c.unproject(&px);
         for i in 0..NI {
             let h = 1e-5;
-            let d = (perturbed(&c, i, h).unproject(&px).ray - perturbed(&c, i, -h).unproject(&px).ray) / (2.0 * h);
-            assert!((d - un.d_param.column(i)).norm() < 1e-8 * (1.0 + d.norm()), "param {i}");
+            let d = (perturbed(&c, i, h).unproject(&px).ray
+                - perturbed(&c, i, -h).unproject(&px).ray)
+                / (2.0 * h);
+            assert!(
+                (d - un.d_param.column(i)).norm() < 1e-8 * (1.0 + d.norm()),
+                "param {i}"
+            );
         }
         for j in 0..2 {
             let mut e = Vector2::zeros();
@@ -265,15 +310,24 @@ mod tests {
         let pr = c.project(&x).unwrap();
         for i in 0..NI {
             let h = 1e-5;
-            let d = (perturbed(&c, i, h).project(&x).unwrap().pixel - perturbed(&c, i, -h).project(&x).unwrap().pixel)
+            let d = (perturbed(&c, i, h).project(&x).unwrap().pixel
+                - perturbed(&c, i, -h).project(&x).unwrap().pixel)
                 / (2.0 * h);
-            assert!((d - pr.d_param.column(i)).norm() < 1e-6 * (1.0 + d.norm()), "param {i}: {d} vs {}", pr.d_param.column(i));
+            assert!(
+                (d - pr.d_param.column(i)).norm() < 1e-6 * (1.0 + d.norm()),
+                "param {i}: {d} vs {}",
+                pr.d_param.column(i)
+            );
         }
         for j in 0..3 {
             let mut e = Vector3::zeros();
             e[j] = 1e-5;
-            let d = (c.project(&(x + e)).unwrap().pixel - c.project(&(x - e)).unwrap().pixel) / 2e-5;
-            assert!((d - pr.d_point.column(j)).norm() < 1e-6 * (1.0 + d.norm()), "point {j}");
+            let d =
+                (c.project(&(x + e)).unwrap().pixel - c.project(&(x - e)).unwrap().pixel) / 2e-5;
+            assert!(
+                (d - pr.d_point.column(j)).norm() < 1e-6 * (1.0 + d.norm()),
+                "point {j}"
+            );
         }
     }
 

@@ -83,11 +83,24 @@ const TRUTH: &str = "truth.json";
 
 // Full headers; the reader also accepts the first `*_MIN` columns alone.
 const EPOCHS_HEADER: &[&str] = &["epoch", "t"];
-const TRACKS_HEADER: &[&str] = &["epoch", "ul", "vl", "ur", "vr", "ul_prev", "vl_prev", "ur_prev", "vr_prev", "track"];
+const TRACKS_HEADER: &[&str] = &[
+    "epoch", "ul", "vl", "ur", "vr", "ul_prev", "vl_prev", "ur_prev", "vr_prev", "track",
+];
 const TRACKS_MIN: usize = 9;
 const GPSINS_HEADER: &[&str] = &[
-    "t", "lat_deg", "lon_deg", "h_m", "roll_deg", "pitch_deg", "heading_deg",
-    "sd_n_m", "sd_e_m", "sd_d_m", "sd_roll_deg", "sd_pitch_deg", "sd_heading_deg",
+    "t",
+    "lat_deg",
+    "lon_deg",
+    "h_m",
+    "roll_deg",
+    "pitch_deg",
+    "heading_deg",
+    "sd_n_m",
+    "sd_e_m",
+    "sd_d_m",
+    "sd_roll_deg",
+    "sd_pitch_deg",
+    "sd_heading_deg",
 ];
 const GPSINS_MIN: usize = 7;
 
@@ -103,11 +116,19 @@ pub struct DatasetError {
 
 impl DatasetError {
     fn new(file: &str, message: impl Into<String>) -> Self {
-        DatasetError { file: file.to_string(), line: None, column: None, message: message.into() }
+        DatasetError {
+            file: file.to_string(),
+            line: None,
+            column: None,
+            message: message.into(),
+        }
     }
 
     fn at(file: &str, line: usize, message: impl Into<String>) -> Self {
-        DatasetError { line: Some(line), ..Self::new(file, message) }
+        DatasetError {
+            line: Some(line),
+            ..Self::new(file, message)
+        }
     }
 }
 
@@ -136,10 +157,19 @@ impl Dataset {
             None => Vec::new(),
         };
         let truth = match read_optional(dir, TRUTH)? {
-            Some(text) => Some(Document::from_json(&text).map_err(|e| DatasetError::new(TRUTH, e.to_string()))?),
+            Some(text) => Some(
+                Document::from_json(&text).map_err(|e| DatasetError::new(TRUTH, e.to_string()))?,
+            ),
             None => None,
         };
-        Ok(Dataset { info, epochs, rows, gpsins, truth, skipped })
+        Ok(Dataset {
+            info,
+            epochs,
+            rows,
+            gpsins,
+            truth,
+            skipped,
+        })
     }
 
     /// Writes every file of the dataset; optional files the dataset lacks are removed, so
@@ -155,7 +185,11 @@ impl Dataset {
         write_atomic(dir, EPOCHS, &s)?;
 
         let with_track = !self.rows.is_empty() && self.rows.iter().all(|r| r.track.is_some());
-        let ncols = if with_track { TRACKS_HEADER.len() } else { TRACKS_MIN };
+        let ncols = if with_track {
+            TRACKS_HEADER.len()
+        } else {
+            TRACKS_MIN
+        };
         let mut s = csv_line(TRACKS_HEADER[..ncols].iter());
         for r in &self.rows {
             let mut fields: Vec<String> = vec![r.epoch.to_string()];
@@ -169,10 +203,22 @@ impl Dataset {
             remove_if_present(&dir.join(GPSINS))?;
         } else {
             let with_sd = self.gpsins.iter().all(|g| g.sd.is_some());
-            let ncols = if with_sd { GPSINS_HEADER.len() } else { GPSINS_MIN };
+            let ncols = if with_sd {
+                GPSINS_HEADER.len()
+            } else {
+                GPSINS_MIN
+            };
             let mut s = csv_line(GPSINS_HEADER[..ncols].iter());
             for g in &self.gpsins {
-                let mut v = vec![g.t, g.lat_deg, g.lon_deg, g.h_m, g.roll_deg, g.pitch_deg, g.heading_deg];
+                let mut v = vec![
+                    g.t,
+                    g.lat_deg,
+                    g.lon_deg,
+                    g.h_m,
+                    g.roll_deg,
+                    g.pitch_deg,
+                    g.heading_deg,
+                ];
                 v.extend(g.sd.filter(|_| with_sd).into_iter().flatten());
                 s += &csv_line(v.iter());
             }
@@ -196,8 +242,12 @@ impl Dataset {
 // ---------------------------------------------------------------- files
 
 fn read_required(dir: &Path, name: &str) -> Result<String, DatasetError> {
-    read_optional(dir, name)?
-        .ok_or_else(|| DatasetError::new(name, format!("missing required file {}", dir.join(name).display())))
+    read_optional(dir, name)?.ok_or_else(|| {
+        DatasetError::new(
+            name,
+            format!("missing required file {}", dir.join(name).display()),
+        )
+    })
 }
 
 /// `Ok(None)` when the file does not exist.
@@ -206,7 +256,10 @@ fn read_optional(dir: &Path, name: &str) -> Result<Option<String>, DatasetError>
     match std::fs::read_to_string(&path) {
         Ok(text) => Ok(Some(text)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(DatasetError::new(name, format!("cannot read {}: {e}", path.display()))),
+        Err(e) => Err(DatasetError::new(
+            name,
+            format!("cannot read {}: {e}", path.display()),
+        )),
     }
 }
 
@@ -250,17 +303,26 @@ impl Record<'_> {
     /// Any f64, including NaN and infinities (the caller decides what they mean).
     fn number(&self, i: usize) -> Result<f64, DatasetError> {
         let s = self.fields[i];
-        s.parse().map_err(|_| self.err(i, format!("expected a number, found {s:?}")))
+        s.parse()
+            .map_err(|_| self.err(i, format!("expected a number, found {s:?}")))
     }
 
     fn finite(&self, i: usize) -> Result<f64, DatasetError> {
         let x = self.number(i)?;
-        if x.is_finite() { Ok(x) } else { Err(self.err(i, format!("expected a finite number, found {:?}", self.fields[i]))) }
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(self.err(
+                i,
+                format!("expected a finite number, found {:?}", self.fields[i]),
+            ))
+        }
     }
 
     fn integer<T: std::str::FromStr>(&self, i: usize) -> Result<T, DatasetError> {
         let s = self.fields[i];
-        s.parse().map_err(|_| self.err(i, format!("expected a non-negative integer, found {s:?}")))
+        s.parse()
+            .map_err(|_| self.err(i, format!("expected a non-negative integer, found {s:?}")))
     }
 }
 
@@ -274,29 +336,59 @@ fn records<'a>(
     min: usize,
 ) -> Result<Vec<Record<'a>>, DatasetError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty());
+    let mut lines = text
+        .split('\n')
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty());
     let expected = if min < header.len() {
-        format!("{:?} (optionally followed by {:?})", header[..min].join(","), format!(",{}", header[min..].join(",")))
+        format!(
+            "{:?} (optionally followed by {:?})",
+            header[..min].join(","),
+            format!(",{}", header[min..].join(","))
+        )
     } else {
         format!("{:?}", header.join(","))
     };
     let Some((hline, htext)) = lines.next() else {
-        return Err(DatasetError::new(file, format!("empty file, expected the header {expected}")));
+        return Err(DatasetError::new(
+            file,
+            format!("empty file, expected the header {expected}"),
+        ));
     };
     let found: Vec<&str> = htext.split(',').map(str::trim).collect();
     if !(found.len() == min || found.len() == header.len()) || found[..] != header[..found.len()] {
-        return Err(DatasetError::at(file, hline, format!("expected the header {expected}, found {htext:?}")));
+        return Err(DatasetError::at(
+            file,
+            hline,
+            format!("expected the header {expected}, found {htext:?}"),
+        ));
     }
     let names = &header[..found.len()];
     lines
         .map(|(line, l)| {
             let fields: Vec<&str> = l.split(',').map(str::trim).collect();
-            let r = Record { file, line, names, fields };
+            let r = Record {
+                file,
+                line,
+                names,
+                fields,
+            };
             if r.fields.len() < names.len() {
                 let i = r.fields.len();
-                Err(r.err(i, format!("missing: the line has {i} of {} fields (truncated?)", names.len())))
+                Err(r.err(
+                    i,
+                    format!(
+                        "missing: the line has {i} of {} fields (truncated?)",
+                        names.len()
+                    ),
+                ))
             } else if r.fields.len() > names.len() {
-                Err(DatasetError::at(file, line, format!("expected {} fields, found {}", names.len(), r.fields.len())))
+                Err(DatasetError::at(
+                    file,
+                    line,
+                    format!("expected {} fields, found {}", names.len(), r.fields.len()),
+                ))
             } else {
                 Ok(r)
             }
@@ -309,9 +401,18 @@ fn read_epochs(text: &str) -> Result<Vec<Epoch>, DatasetError> {
     for r in records(EPOCHS, text, EPOCHS_HEADER, EPOCHS_HEADER.len())? {
         let index: u32 = r.integer(0)?;
         if let Some(last) = epochs.last().filter(|e| e.index >= index) {
-            return Err(r.err(0, format!("epoch {index} after epoch {}: epochs must be strictly increasing", last.index)));
+            return Err(r.err(
+                0,
+                format!(
+                    "epoch {index} after epoch {}: epochs must be strictly increasing",
+                    last.index
+                ),
+            ));
         }
-        epochs.push(Epoch { index, t: r.finite(1)? });
+        epochs.push(Epoch {
+            index,
+            t: r.finite(1)?,
+        });
     }
     Ok(epochs)
 }
@@ -337,7 +438,12 @@ fn read_tracks(text: &str, epochs: &[Epoch]) -> Result<(Vec<Row>, Skipped), Data
             skipped.unknown_epoch += 1;
         } else {
             let (cur, prev) = (px[..4].try_into().unwrap(), px[4..].try_into().unwrap());
-            rows.push(Row { epoch, cur, prev, track });
+            rows.push(Row {
+                epoch,
+                cur,
+                prev,
+                track,
+            });
         }
     }
     rows.sort_by_key(|r| r.epoch); // stable
@@ -348,7 +454,9 @@ fn read_gpsins(text: &str) -> Result<Vec<GpsIns>, DatasetError> {
     records(GPSINS, text, GPSINS_HEADER, GPSINS_MIN)?
         .iter()
         .map(|r| {
-            let v = (0..r.fields.len()).map(|i| r.finite(i)).collect::<Result<Vec<f64>, _>>()?;
+            let v = (0..r.fields.len())
+                .map(|i| r.finite(i))
+                .collect::<Result<Vec<f64>, _>>()?;
             Ok(GpsIns {
                 t: v[0],
                 lat_deg: v[1],
@@ -373,22 +481,36 @@ struct Table<'a> {
 
 impl<'a> Table<'a> {
     fn err(&self, key: &str, message: String) -> DatasetError {
-        let key = if self.name.is_empty() { key.to_string() } else { format!("[{}] {key}", self.name) };
+        let key = if self.name.is_empty() {
+            key.to_string()
+        } else {
+            format!("[{}] {key}", self.name)
+        };
         DatasetError::new(INFO, format!("{key}: {message}"))
     }
 
     fn sub(&self, name: &'static str, required: bool) -> Result<Option<Table<'a>>, DatasetError> {
         match self.t.get(name) {
             Some(toml::Value::Table(t)) => Ok(Some(Table { name, t })),
-            Some(v) => Err(DatasetError::new(INFO, format!("{name}: expected a table [{name}], found {v}"))),
+            Some(v) => Err(DatasetError::new(
+                INFO,
+                format!("{name}: expected a table [{name}], found {v}"),
+            )),
             None if required => Err(DatasetError::new(INFO, format!("missing table [{name}]"))),
             None => Ok(None),
         }
     }
 
     /// A finite number (TOML integer or float) satisfying `ok`, described by `range`.
-    fn number(&self, key: &str, ok: fn(f64) -> bool, range: &str) -> Result<Option<f64>, DatasetError> {
-        let Some(v) = self.t.get(key) else { return Ok(None) };
+    fn number(
+        &self,
+        key: &str,
+        ok: fn(f64) -> bool,
+        range: &str,
+    ) -> Result<Option<f64>, DatasetError> {
+        let Some(v) = self.t.get(key) else {
+            return Ok(None);
+        };
         match as_f64(v) {
             Some(x) if x.is_finite() && ok(x) => Ok(Some(x)),
             _ => Err(self.err(key, format!("expected a finite number{range}, found {v}"))),
@@ -400,12 +522,22 @@ impl<'a> Table<'a> {
             .ok_or_else(|| self.err(key, format!("missing, expected a finite number{range}")))
     }
 
-    fn vec3(&self, key: &str, ok: fn(f64) -> bool, range: &str) -> Result<Option<[f64; 3]>, DatasetError> {
-        let Some(v) = self.t.get(key) else { return Ok(None) };
+    fn vec3(
+        &self,
+        key: &str,
+        ok: fn(f64) -> bool,
+        range: &str,
+    ) -> Result<Option<[f64; 3]>, DatasetError> {
+        let Some(v) = self.t.get(key) else {
+            return Ok(None);
+        };
         let xs: Option<Vec<f64>> = v.as_array().and_then(|a| a.iter().map(as_f64).collect());
         match xs.and_then(|xs| <[f64; 3]>::try_from(xs).ok()) {
             Some(x) if x.iter().all(|&c| c.is_finite() && ok(c)) => Ok(Some(x)),
-            _ => Err(self.err(key, format!("expected an array of 3 finite numbers{range}, found {v}"))),
+            _ => Err(self.err(
+                key,
+                format!("expected an array of 3 finite numbers{range}, found {v}"),
+            )),
         }
     }
 
@@ -453,8 +585,13 @@ fn any(_: f64) -> bool {
 
 fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
     let root: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-        DatasetError { line, ..DatasetError::new(INFO, e.message().to_string()) }
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        DatasetError {
+            line,
+            ..DatasetError::new(INFO, e.message().to_string())
+        }
     })?;
     let root = Table { name: "", t: &root };
     let camera = root.sub("camera", true)?.expect("required");
@@ -466,16 +603,33 @@ fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
     };
     let key = "baseline_nominal_m";
     let baseline_nominal_m = match stereo.t.get(key) {
-        Some(v) if v.as_array().is_none() => [stereo.required(key, any, " or an array of 3 finite numbers")?, 0.0, 0.0],
+        Some(v) if v.as_array().is_none() => [
+            stereo.required(key, any, " or an array of 3 finite numbers")?,
+            0.0,
+            0.0,
+        ],
         Some(_) => stereo.vec3(key, any, "")?.expect("present"),
-        None => return Err(stereo.err(key, "missing, expected a number b (meaning [b, 0, 0]) or an array of 3".into())),
+        None => {
+            return Err(stereo.err(
+                key,
+                "missing, expected a number b (meaning [b, 0, 0]) or an array of 3".into(),
+            ));
+        }
     };
     let system = match root.sub("system", false)? {
         Some(t) => Some(SystemNominal {
             lever_arm_nominal_m: t.vec3("lever_arm_nominal_m", any, "")?,
-            rotvec_camera_to_body_nominal_deg: t.vec3("rotvec_camera_to_body_nominal_deg", any, "")?,
+            rotvec_camera_to_body_nominal_deg: t.vec3(
+                "rotvec_camera_to_body_nominal_deg",
+                any,
+                "",
+            )?,
             lever_arm_sigma_m: t.vec3("lever_arm_sigma_m", non_negative, " ≥ 0")?,
-            rotvec_camera_to_body_sigma_deg: t.vec3("rotvec_camera_to_body_sigma_deg", non_negative, " ≥ 0")?,
+            rotvec_camera_to_body_sigma_deg: t.vec3(
+                "rotvec_camera_to_body_sigma_deg",
+                non_negative,
+                " ≥ 0",
+            )?,
         }),
         None => None,
     };
@@ -538,7 +692,11 @@ fn info_toml(info: &DatasetInfo) -> std::io::Result<String> {
         #[serde(skip_serializing_if = "Option::is_none")]
         rotvec_camera_to_body_sigma_deg: Option<[f64; 3]>,
     }
-    let nominal = |n: &Nominal| NominalOut { f0: n.f0, cx0: n.cx0, cy0: n.cy0 };
+    let nominal = |n: &Nominal| NominalOut {
+        f0: n.f0,
+        cx0: n.cx0,
+        cy0: n.cy0,
+    };
     let out = Out {
         description: &info.description,
         // [camera] carries the left camera's nominals; [left]/[right] are always written.
@@ -552,7 +710,9 @@ fn info_toml(info: &DatasetInfo) -> std::io::Result<String> {
         },
         left: nominal(&info.left),
         right: nominal(&info.right),
-        stereo: StereoOut { baseline_nominal_m: info.baseline_nominal_m },
+        stereo: StereoOut {
+            baseline_nominal_m: info.baseline_nominal_m,
+        },
         system: info.system.map(|s| SystemOut {
             lever_arm_nominal_m: s.lever_arm_nominal_m,
             rotvec_camera_to_body_nominal_deg: s.rotvec_camera_to_body_nominal_deg,

@@ -113,7 +113,9 @@ impl std::fmt::Display for DocumentError {
             DocumentError::Schema { found: Some(s) } => {
                 write!(f, "schema is {s:?}, expected {SCHEMA:?}")
             }
-            DocumentError::Schema { found: None } => write!(f, "no \"schema\" string, expected {SCHEMA:?}"),
+            DocumentError::Schema { found: None } => {
+                write!(f, "no \"schema\" string, expected {SCHEMA:?}")
+            }
             DocumentError::NonFinite { path } => write!(f, "{path}: expected a finite number"),
         }
     }
@@ -154,8 +156,16 @@ impl Document {
         let found = serde_json::from_str::<SchemaOnly>(s)?.schema;
         match found.as_ref().and_then(|v| v.as_str()) {
             Some(SCHEMA) => {}
-            Some(other) => return Err(DocumentError::Schema { found: Some(other.to_string()) }),
-            None => return Err(DocumentError::Schema { found: found.map(|v| v.to_string()) }),
+            Some(other) => {
+                return Err(DocumentError::Schema {
+                    found: Some(other.to_string()),
+                });
+            }
+            None => {
+                return Err(DocumentError::Schema {
+                    found: found.map(|v| v.to_string()),
+                });
+            }
         }
         // The first parse gives errors with line and column; the second the exact values.
         serde_json::from_str::<Document>(s)?;
@@ -171,27 +181,56 @@ impl Document {
         let mut push = |path: &str, v: &[f64]| {
             let indexed = v.len() > 1;
             for (i, &x) in v.iter().enumerate() {
-                nums.push((if indexed { format!("{path}[{i}]") } else { path.to_string() }, x));
+                nums.push((
+                    if indexed {
+                        format!("{path}[{i}]")
+                    } else {
+                        path.to_string()
+                    },
+                    x,
+                ));
             }
         };
         for (name, c) in [("left", &self.left), ("right", &self.right)] {
-            for (prefix, p) in [(name.to_string(), c.params()), (format!("{name}.sigma"), c.sigma.params())] {
-                for (k, x) in [("f", p.f), ("cx", p.cx), ("cy", p.cy), ("k1", p.k1), ("k2", p.k2), ("k3", p.k3)] {
+            for (prefix, p) in [
+                (name.to_string(), c.params()),
+                (format!("{name}.sigma"), c.sigma.params()),
+            ] {
+                for (k, x) in [
+                    ("f", p.f),
+                    ("cx", p.cx),
+                    ("cy", p.cy),
+                    ("k1", p.k1),
+                    ("k2", p.k2),
+                    ("k3", p.k3),
+                ] {
                     push(&format!("{prefix}.{k}"), &[x]);
                 }
             }
         }
         let st = &self.stereo;
         push("stereo.baseline_m", &st.baseline_m);
-        push("stereo.rotation_right_to_left.quat_wxyz", &st.rotation_right_to_left.quat_wxyz);
-        push("stereo.rotation_right_to_left.rotvec_deg", &st.rotation_right_to_left.rotvec_deg);
+        push(
+            "stereo.rotation_right_to_left.quat_wxyz",
+            &st.rotation_right_to_left.quat_wxyz,
+        );
+        push(
+            "stereo.rotation_right_to_left.rotvec_deg",
+            &st.rotation_right_to_left.rotvec_deg,
+        );
         push("stereo.sigma.baseline_m", &st.sigma.baseline_m);
         push("stereo.sigma.rotvec_deg", &st.sigma.rotvec_deg);
         if let Some(sy) = &self.system {
             push("system.lever_arm_m", &sy.lever_arm_m);
             push("system.scale", &[sy.scale]);
-            push("system.rotation_camera_to_body.quat_wxyz", &sy.rotation_camera_to_body.quat_wxyz);
-            push("system.rotation_camera_to_body.rotvec_deg", &sy.rotation_camera_to_body.rotvec_deg);
+            push(
+                "system.rotation_camera_to_body.quat_wxyz",
+                &sy.rotation_camera_to_body.quat_wxyz,
+            );
+            push(
+                "system.rotation_camera_to_body.rotvec_deg",
+                &sy.rotation_camera_to_body.rotvec_deg,
+            );
             push("system.sigma.lever_arm_m", &sy.sigma.lever_arm_m);
             push("system.sigma.scale", &[sy.sigma.scale]);
             push("system.sigma.rotvec_deg", &sy.sigma.rotvec_deg);
@@ -204,7 +243,8 @@ impl Document {
 
     /// Step 1's result as values; the nominals fix the internal (scaled) parametrisation.
     pub fn stereo_calibration(&self, left: Nominal, right: Nominal) -> StereoCalibration {
-        let cam = |n: Nominal, c: &CameraDoc| RadialCamera::from_params(n.f0, n.cx0, n.cy0, &c.params());
+        let cam =
+            |n: Nominal, c: &CameraDoc| RadialCamera::from_params(n.f0, n.cx0, n.cy0, &c.params());
         StereoCalibration {
             left: cam(left, &self.left),
             right: cam(right, &self.right),
@@ -238,7 +278,10 @@ fn exact_numbers(s: &str) -> Result<serde_json::Value, serde_json::Error> {
             (in_string, escaped) = (escaped || c != '"', !escaped && c == '\\');
         } else if c == '-' || c.is_ascii_digit() {
             let mut end = i + 1;
-            while let Some(&(j, d)) = chars.peek().filter(|(_, d)| d.is_ascii_digit() || "+-.eE".contains(*d)) {
+            while let Some(&(j, d)) = chars
+                .peek()
+                .filter(|(_, d)| d.is_ascii_digit() || "+-.eE".contains(*d))
+            {
                 end = j + d.len_utf8();
                 chars.next();
             }
@@ -259,7 +302,11 @@ fn exact_numbers(s: &str) -> Result<serde_json::Value, serde_json::Error> {
                     (Ok(u), _) => Value::from(u),
                     (_, Ok(i)) => Value::from(i),
                     // non-finite only from overflow, which serde_json rejected before
-                    _ => t.parse::<f64>().ok().and_then(serde_json::Number::from_f64).map_or(Value::Null, Value::Number),
+                    _ => t
+                        .parse::<f64>()
+                        .ok()
+                        .and_then(serde_json::Number::from_f64)
+                        .map_or(Value::Null, Value::Number),
                 };
             }
             Value::Array(a) => a.iter_mut().for_each(|x| restore(x, tokens)),
@@ -274,7 +321,10 @@ fn exact_numbers(s: &str) -> Result<serde_json::Value, serde_json::Error> {
 
 impl RotationDoc {
     pub fn from_matrix(c: &Matrix3<f64>) -> Self {
-        RotationDoc { quat_wxyz: so3::to_quat_wxyz(c), rotvec_deg: so3::rotvec_deg(c) }
+        RotationDoc {
+            quat_wxyz: so3::to_quat_wxyz(c),
+            rotvec_deg: so3::rotvec_deg(c),
+        }
     }
 
     /// The quaternion is authoritative; `rotvec_deg` is for people.
@@ -293,17 +343,38 @@ impl CameraDoc {
             k1: p.k1,
             k2: p.k2,
             k3: p.k3,
-            sigma: CameraSigma { f: sigma.f, cx: sigma.cx, cy: sigma.cy, k1: sigma.k1, k2: sigma.k2, k3: sigma.k3 },
+            sigma: CameraSigma {
+                f: sigma.f,
+                cx: sigma.cx,
+                cy: sigma.cy,
+                k1: sigma.k1,
+                k2: sigma.k2,
+                k3: sigma.k3,
+            },
         }
     }
 
     pub fn params(&self) -> RadialParams {
-        RadialParams { f: self.f, cx: self.cx, cy: self.cy, k1: self.k1, k2: self.k2, k3: self.k3 }
+        RadialParams {
+            f: self.f,
+            cx: self.cx,
+            cy: self.cy,
+            k1: self.k1,
+            k2: self.k2,
+            k3: self.k3,
+        }
     }
 }
 
 impl CameraSigma {
     pub fn params(&self) -> RadialParams {
-        RadialParams { f: self.f, cx: self.cx, cy: self.cy, k1: self.k1, k2: self.k2, k3: self.k3 }
+        RadialParams {
+            f: self.f,
+            cx: self.cx,
+            cy: self.cy,
+            k1: self.k1,
+            k2: self.k2,
+            k3: self.k3,
+        }
     }
 }

@@ -8,15 +8,15 @@ use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
 use crate::chi2;
 use crate::dataset::Row;
-use crate::layout::{pose, CALIB, CALIB_DIM, N, NA, POSE_DIM, WINDOW};
+use crate::layout::{CALIB, CALIB_DIM, N, NA, POSE_DIM, WINDOW, pose};
 use crate::motion;
-use crate::so3;
 use crate::pose::Pose;
-use crate::reprojection::{project_out, residuals, triangulate, Columns, Geometry, Reject};
-use crate::sre::{sre_rows, LOCAL};
-use crate::srif::{Block, Srif, StateVec, MAX_ROWS};
+use crate::reprojection::{Columns, Geometry, Reject, project_out, residuals, triangulate};
+use crate::so3;
+use crate::sre::{LOCAL, sre_rows};
+use crate::srif::{Block, MAX_ROWS, Srif, StateVec};
 use crate::state::{Slot, State};
-use crate::tracks::{TrackCounts, Tracks, MAX_ROWS as MAX_EPOCH_ROWS};
+use crate::tracks::{MAX_ROWS as MAX_EPOCH_ROWS, TrackCounts, Tracks};
 use nalgebra::{Matrix6, SMatrix, SVector, Vector3};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -141,7 +141,9 @@ pub struct Estimator<C: CameraModel> {
 impl<C: CameraModel> Estimator<C> {
     pub fn new(initial: StereoCalibration<C>, cfg: Config) -> Self {
         let mut sigma = StateVec::from_element(1.0);
-        sigma.fixed_rows_mut::<CALIB_DIM>(CALIB).copy_from(&cfg.prior_sigma);
+        sigma
+            .fixed_rows_mut::<CALIB_DIM>(CALIB)
+            .copy_from(&cfg.prior_sigma);
         let srif = Srif::from_sigmas(&sigma);
         let state = State::new(initial);
         let prior_mean = state.clone();
@@ -189,7 +191,11 @@ impl<C: CameraModel> Estimator<C> {
 
     /// Process epoch `epoch` with its 4-view rows (each referencing epoch − 1).
     pub fn process(&mut self, epoch: u32, rows: &[Row]) -> EpochReport {
-        let mut stats = EpochStats { epoch, rows_in: rows.len(), ..EpochStats::default() };
+        let mut stats = EpochStats {
+            epoch,
+            rows_in: rows.len(),
+            ..EpochStats::default()
+        };
         let finalised = self.open_epoch(epoch, rows, &mut stats);
         if self.cfg.mode == Mode::Full {
             stats.tracks = self.tracks.advance(epoch, rows);
@@ -208,7 +214,11 @@ impl<C: CameraModel> Estimator<C> {
             self.reinit_newest(rows);
         }
         let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
-        EpochReport { stats, pose, finalised }
+        EpochReport {
+            stats,
+            pose,
+            finalised,
+        }
     }
 
     /// Gauss–Newton passes from the stored pre-epoch factor: each pass re-linearises every
@@ -250,7 +260,10 @@ impl<C: CameraModel> Estimator<C> {
             self.state.retract(&delta);
             (step, scale, last_cost, solved) = (delta, 1.0, cost, true);
             let converged = decrement < 1.0f64.max(1e-3 * stats.dof as f64);
-            if stats.accepted == 0 || (converged && pass + 1 >= self.cfg.min_passes) || pass + 1 >= self.cfg.max_passes {
+            if stats.accepted == 0
+                || (converged && pass + 1 >= self.cfg.min_passes)
+                || pass + 1 >= self.cfg.max_passes
+            {
                 break;
             }
         }
@@ -267,8 +280,14 @@ impl<C: CameraModel> Estimator<C> {
     }
 
     fn trust_region(&self, delta: StateVec) -> StateVec {
-        let worst = (0..CALIB_DIM).map(|i| (delta[CALIB + i] / self.cfg.prior_sigma[i]).abs()).fold(0.0, f64::max);
-        if worst > self.cfg.max_step_sigmas { delta * (self.cfg.max_step_sigmas / worst) } else { delta }
+        let worst = (0..CALIB_DIM)
+            .map(|i| (delta[CALIB + i] / self.cfg.prior_sigma[i]).abs())
+            .fold(0.0, f64::max);
+        if worst > self.cfg.max_step_sigmas {
+            delta * (self.cfg.max_step_sigmas / worst)
+        } else {
+            delta
+        }
     }
 
     /// Whether every calibration parameter is finite and within `guard_sigmas` prior
@@ -277,7 +296,8 @@ impl<C: CameraModel> Estimator<C> {
         let mut cal = self.state.clone();
         cal.slots.clear();
         let d = cal.minus(&self.prior_mean);
-        (0..CALIB_DIM).all(|i| (d[CALIB + i] / self.cfg.prior_sigma[i]).abs() <= self.cfg.guard_sigmas)
+        (0..CALIB_DIM)
+            .all(|i| (d[CALIB + i] / self.cfg.prior_sigma[i]).abs() <= self.cfg.guard_sigmas)
     }
 
     /// One linearisation of the epoch's measurements into the factor.
@@ -291,37 +311,84 @@ impl<C: CameraModel> Estimator<C> {
             Mode::Paper => self.paper_pass(rows, first),
         };
         s.cost += prior_cost;
-        EpochStats { epoch: stats.epoch, rows_in: stats.rows_in, tracks: stats.tracks, pose_solved: stats.pose_solved, passes: stats.passes, diverged: false, ..s }
+        EpochStats {
+            epoch: stats.epoch,
+            rows_in: stats.rows_in,
+            tracks: stats.tracks,
+            pose_solved: stats.pose_solved,
+            passes: stats.passes,
+            diverged: false,
+            ..s
+        }
     }
 
     /// Slide the window and add the pose of `epoch`, initialised by prediction and, when
     /// it works, from the epoch's own correspondences.
-    fn open_epoch(&mut self, epoch: u32, rows: &[Row], stats: &mut EpochStats) -> Option<FinalPose> {
+    fn open_epoch(
+        &mut self,
+        epoch: u32,
+        rows: &[Row],
+        stats: &mut EpochStats,
+    ) -> Option<FinalPose> {
         let Some(last) = self.state.slots.last().copied() else {
             // the first epoch of the run is the datum: C = I, X = 0, never estimated
-            self.state.slots.push(Slot { epoch, pose: Pose::identity(), fixed: true }).ok();
+            self.state
+                .slots
+                .push(Slot {
+                    epoch,
+                    pose: Pose::identity(),
+                    fixed: true,
+                })
+                .ok();
             return None;
         };
         let mut finalised = None;
         if self.state.slots.len() == WINDOW {
             let old = self.state.slots[0];
-            let cov = if old.fixed { Matrix6::zeros() } else { self.srif.block_covariance(pose(0)) };
-            finalised = Some(FinalPose { epoch: old.epoch, pose: old.pose, cov });
+            let cov = if old.fixed {
+                Matrix6::zeros()
+            } else {
+                self.srif.block_covariance(pose(0))
+            };
+            finalised = Some(FinalPose {
+                epoch: old.epoch,
+                pose: old.pose,
+                cov,
+            });
             self.srif.slide(&self.cfg.new_pose_sigma);
             self.state.slots.remove(0);
         } else {
-            self.srif.open_slot(self.state.slots.len(), &self.cfg.new_pose_sigma);
+            self.srif
+                .open_slot(self.state.slots.len(), &self.cfg.new_pose_sigma);
         }
         let n = self.state.slots.len();
-        let mut guess = if n >= 2 { motion::predict(&self.state.slots[n - 2].pose, &last.pose) } else { last.pose };
+        let mut guess = if n >= 2 {
+            motion::predict(&self.state.slots[n - 2].pose, &last.pose)
+        } else {
+            last.pose
+        };
         if last.epoch + 1 == epoch {
             let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
-            if let Some(p) = motion::solve_pose(&self.state.cal, &last.pose, &guess, rows, self.cfg.pixel_sigma, &mut self.scratch.point) {
+            if let Some(p) = motion::solve_pose(
+                &self.state.cal,
+                &last.pose,
+                &guess,
+                rows,
+                self.cfg.pixel_sigma,
+                &mut self.scratch.point,
+            ) {
                 guess = p;
                 stats.pose_solved = true;
             }
         }
-        self.state.slots.push(Slot { epoch, pose: guess, fixed: false }).ok();
+        self.state
+            .slots
+            .push(Slot {
+                epoch,
+                pose: guess,
+                fixed: false,
+            })
+            .ok();
         None.or(finalised)
     }
 
@@ -335,12 +402,25 @@ impl<C: CameraModel> Estimator<C> {
         if n < 2 || self.state.slots[n - 2].epoch + 1 != self.state.slots[n - 1].epoch {
             return;
         }
-        let (old_prev, newest) = (self.pre_state.slots[n - 2].pose, self.state.slots[n - 1].pose);
+        let (old_prev, newest) = (
+            self.pre_state.slots[n - 2].pose,
+            self.state.slots[n - 1].pose,
+        );
         let prev = self.state.slots[n - 2].pose;
         let rel_rot = old_prev.rot.transpose() * newest.rot;
         let rel_pos = old_prev.rot.transpose() * (newest.pos - old_prev.pos);
-        let mut guess = Pose { rot: so3::orthonormalize(&(prev.rot * rel_rot)), pos: prev.pos + prev.rot * rel_pos };
-        if let Some(p) = motion::solve_pose(&self.state.cal, &prev, &guess, rows, self.cfg.pixel_sigma, &mut self.scratch.point) {
+        let mut guess = Pose {
+            rot: so3::orthonormalize(&(prev.rot * rel_rot)),
+            pos: prev.pos + prev.rot * rel_pos,
+        };
+        if let Some(p) = motion::solve_pose(
+            &self.state.cal,
+            &prev,
+            &guess,
+            rows,
+            self.cfg.pixel_sigma,
+            &mut self.scratch.point,
+        ) {
             guess = p;
         }
         self.state.slots[n - 1].pose = guess;
@@ -350,7 +430,6 @@ impl<C: CameraModel> Estimator<C> {
     fn gate(&self, dof: usize) -> f64 {
         chi2::quantile(dof, self.cfg.gate_p) * self.gate_scale.max(1.0)
     }
-
 
     fn full_pass(&mut self, first: bool) -> EpochStats {
         let mut st = EpochStats::default();
@@ -364,8 +443,19 @@ impl<C: CameraModel> Estimator<C> {
                 continue;
             };
             let m = t.obs().len();
-            let poses: [Pose; WINDOW] = core::array::from_fn(|j| self.state.slots.get(s0 + j).map_or(Pose::identity(), |s| s.pose));
-            self.scratch.status[i] = match triangulate(&self.state.cal, &poses[..m], t.obs(), sigma, &self.cfg.geometry) {
+            let poses: [Pose; WINDOW] = core::array::from_fn(|j| {
+                self.state
+                    .slots
+                    .get(s0 + j)
+                    .map_or(Pose::identity(), |s| s.pose)
+            });
+            self.scratch.status[i] = match triangulate(
+                &self.state.cal,
+                &poses[..m],
+                t.obs(),
+                sigma,
+                &self.cfg.geometry,
+            ) {
                 Ok((p, c)) => {
                     self.scratch.point[i] = p;
                     self.scratch.chi2[i] = c;
@@ -376,7 +466,12 @@ impl<C: CameraModel> Estimator<C> {
                 Err(e) => Some(e),
             };
         }
-        update_gate_scale(&mut self.gate_scale, &mut self.rescaled, &mut self.scratch.ratio[..nr], first);
+        update_gate_scale(
+            &mut self.gate_scale,
+            &mut self.rescaled,
+            &mut self.scratch.ratio[..nr],
+            first,
+        );
         self.scratch.acc.rows = 0;
         for (i, t) in tracks.iter().enumerate() {
             let m = t.obs().len();
@@ -393,12 +488,29 @@ impl<C: CameraModel> Estimator<C> {
             }
             st.cost += self.scratch.chi2[i];
             let s0 = self.state.slot_of(t.first_epoch).unwrap_or(0);
-            let poses: [Pose; WINDOW] = core::array::from_fn(|j| self.state.slots.get(s0 + j).map_or(Pose::identity(), |s| s.pose));
-            let fixed: [bool; WINDOW] = core::array::from_fn(|j| self.state.slots.get(s0 + j).is_some_and(|s| s.fixed));
-            let cols = Columns { pose0: pose(s0), fixed: &fixed[..m] };
+            let poses: [Pose; WINDOW] = core::array::from_fn(|j| {
+                self.state
+                    .slots
+                    .get(s0 + j)
+                    .map_or(Pose::identity(), |s| s.pose)
+            });
+            let fixed: [bool; WINDOW] =
+                core::array::from_fn(|j| self.state.slots.get(s0 + j).is_some_and(|s| s.fixed));
+            let cols = Columns {
+                pose0: pose(s0),
+                fixed: &fixed[..m],
+            };
             let sc = &mut *self.scratch;
             let point = sc.point[i];
-            match residuals(&self.state.cal, &poses[..m], t.obs(), &point, &cols, &mut sc.block, &mut sc.hp) {
+            match residuals(
+                &self.state.cal,
+                &poses[..m],
+                t.obs(),
+                &point,
+                &cols,
+                &mut sc.block,
+                &mut sc.hp,
+            ) {
                 Ok(rows) => {
                     let (out, c2) = project_out(&mut sc.block, &mut sc.hp, rows, pose(s0), sigma);
                     sc.acc.add(&mut self.srif, &sc.block, out, pose(s0));
@@ -423,19 +535,31 @@ impl<C: CameraModel> Estimator<C> {
         let mut nr = 0;
         for (i, r) in rows.iter().enumerate() {
             st.measurements += 1;
-            self.scratch.status[i] =
-                match sre_rows(&self.state.cal, &prev.pose, &cur.pose, &r.cur, &r.prev, self.cfg.pixel_sigma, &self.cfg.geometry) {
-                    Ok(s) => {
-                        self.scratch.sre[i] = s.rows;
-                        self.scratch.chi2[i] = s.chi2;
-                        self.scratch.ratio[nr] = s.chi2 / 2.0;
-                        nr += 1;
-                        None
-                    }
-                    Err(e) => Some(e),
-                };
+            self.scratch.status[i] = match sre_rows(
+                &self.state.cal,
+                &prev.pose,
+                &cur.pose,
+                &r.cur,
+                &r.prev,
+                self.cfg.pixel_sigma,
+                &self.cfg.geometry,
+            ) {
+                Ok(s) => {
+                    self.scratch.sre[i] = s.rows;
+                    self.scratch.chi2[i] = s.chi2;
+                    self.scratch.ratio[nr] = s.chi2 / 2.0;
+                    nr += 1;
+                    None
+                }
+                Err(e) => Some(e),
+            };
         }
-        update_gate_scale(&mut self.gate_scale, &mut self.rescaled, &mut self.scratch.ratio[..nr], first);
+        update_gate_scale(
+            &mut self.gate_scale,
+            &mut self.rescaled,
+            &mut self.scratch.ratio[..nr],
+            first,
+        );
         let gate = self.gate(2);
         self.scratch.acc.rows = 0;
         let (cp, cc) = (pose(n - 2), pose(n - 1));
@@ -511,7 +635,11 @@ struct Accumulator {
 
 impl Default for Accumulator {
     fn default() -> Self {
-        Accumulator { block: SMatrix::zeros(), rows: 0, first: 0 }
+        Accumulator {
+            block: SMatrix::zeros(),
+            rows: 0,
+            first: 0,
+        }
     }
 }
 

@@ -15,7 +15,11 @@ pub fn geodetic_to_ecef(lat_deg: f64, lon_deg: f64, h_m: f64) -> Vector3<f64> {
     let (sp, cp) = lat_deg.to_radians().sin_cos();
     let (sl, cl) = lon_deg.to_radians().sin_cos();
     let n = A / (1.0 - E2 * sp * sp).sqrt();
-    Vector3::new((n + h_m) * cp * cl, (n + h_m) * cp * sl, (n * (1.0 - E2) + h_m) * sp)
+    Vector3::new(
+        (n + h_m) * cp * cl,
+        (n + h_m) * cp * sl,
+        (n * (1.0 - E2) + h_m) * sp,
+    )
 }
 
 /// ECEF → geodetic (lat°, lon°, h m), the exact inverse of [`geodetic_to_ecef`].
@@ -49,7 +53,17 @@ pub fn ecef_to_geodetic(x: &Vector3<f64>) -> (f64, f64, f64) {
 pub fn rot_ecef_to_ned(lat_deg: f64, lon_deg: f64) -> Matrix3<f64> {
     let (sp, cp) = lat_deg.to_radians().sin_cos();
     let (sl, cl) = lon_deg.to_radians().sin_cos();
-    Matrix3::new(-sp * cl, -sp * sl, cp, -sl, cl, 0.0, -cp * cl, -cp * sl, -sp)
+    Matrix3::new(
+        -sp * cl,
+        -sp * sl,
+        cp,
+        -sl,
+        cl,
+        0.0,
+        -cp * cl,
+        -cp * sl,
+        -sp,
+    )
 }
 
 /// A local-level NED tangent frame: origin at geodetic (lat°, lon°, h m).
@@ -125,14 +139,20 @@ mod tests {
     #[test]
     fn known_values() {
         assert!((geodetic_to_ecef(0.0, 0.0, 0.0) - Vector3::new(A, 0.0, 0.0)).norm() < 1e-9);
-        assert!((geodetic_to_ecef(0.0, 90.0, 10.0) - Vector3::new(0.0, A + 10.0, 0.0)).norm() < 1e-8);
+        assert!(
+            (geodetic_to_ecef(0.0, 90.0, 10.0) - Vector3::new(0.0, A + 10.0, 0.0)).norm() < 1e-8
+        );
         let b = A * (1.0 - F);
         assert!((geodetic_to_ecef(90.0, 0.0, 0.0) - Vector3::new(0.0, 0.0, b)).norm() < 1e-8);
         assert!((b - 6_356_752.314_245).abs() < 1e-5);
         let (lat, _, h) = ecef_to_geodetic(&Vector3::new(0.0, 0.0, -b - 5.0));
         assert!((lat + 90.0).abs() < 1e-12 && (h - 5.0).abs() < 1e-8);
         // At the equator / prime meridian: north = +z_e, east = +y_e, down = −x_e.
-        let t = Tangent { lat: 0.0, lon: 0.0, h: 0.0 };
+        let t = Tangent {
+            lat: 0.0,
+            lon: 0.0,
+            h: 0.0,
+        };
         let ned = t.ecef_to_ned(&Vector3::new(A - 3.0, 2.0, 1.0));
         assert!((ned - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-9);
     }
@@ -142,19 +162,33 @@ mod tests {
         for &(lat, lon, h) in &PLACES {
             let t = Tangent { lat, lon, h };
             assert!(t.ned(lat, lon, h).norm() < 1e-6);
-            for d in [Vector3::new(150.0, -80.0, 1.5), Vector3::new(-2000.0, 3000.0, -40.0)] {
+            for d in [
+                Vector3::new(150.0, -80.0, 1.5),
+                Vector3::new(-2000.0, 3000.0, -40.0),
+            ] {
                 let (la, lo, hh) = t.geodetic(&d);
                 assert!((t.ned(la, lo, hh) - d).norm() < 1e-6);
-                assert!((t.ned_to_ecef(&t.ecef_to_ned(&(t.origin_ecef() + d))) - t.origin_ecef() - d).norm() < 1e-6);
+                assert!(
+                    (t.ned_to_ecef(&t.ecef_to_ned(&(t.origin_ecef() + d))) - t.origin_ecef() - d)
+                        .norm()
+                        < 1e-6
+                );
             }
             let c = t.rot_ecef_to_ned();
-            assert!((c * c.transpose() - Matrix3::identity()).norm() < 1e-14 && (c.determinant() - 1.0).abs() < 1e-14);
+            assert!(
+                (c * c.transpose() - Matrix3::identity()).norm() < 1e-14
+                    && (c.determinant() - 1.0).abs() < 1e-14
+            );
         }
     }
 
     #[test]
     fn local_level_rotation() {
-        let t = Tangent { lat: 43.7735, lon: -79.5019, h: 190.0 };
+        let t = Tangent {
+            lat: 43.7735,
+            lon: -79.5019,
+            h: 190.0,
+        };
         assert!((t.rot_local_to_tangent(t.lat, t.lon) - Matrix3::identity()).norm() < 1e-15);
         // 0.01° further north: the local down tilts towards −north by exactly Δlat.
         let d = 0.01f64.to_radians();
@@ -165,8 +199,14 @@ mod tests {
         let (la, lo, _) = t.geodetic(&Vector3::new(0.0, 1000.0, 0.0));
         let c = t.rot_local_to_tangent(la, lo);
         let angle = crate::so3::log(&c).norm();
-        assert!((angle - (lo - t.lon).to_radians().abs()).abs() < 1e-7, "{angle}");
-        assert!((angle - 1000.0 / (6.389e6 * t.lat.to_radians().cos())).abs() < 1e-6, "{angle}");
+        assert!(
+            (angle - (lo - t.lon).to_radians().abs()).abs() < 1e-7,
+            "{angle}"
+        );
+        assert!(
+            (angle - 1000.0 / (6.389e6 * t.lat.to_radians().cos())).abs() < 1e-6,
+            "{angle}"
+        );
         // Local up at that point ∥ the ellipsoid normal from its ECEF position.
         let normal = t.rot_ecef_to_ned() * rot_ecef_to_ned(la, lo).transpose() * -Vector3::z();
         let (sp, cp) = la.to_radians().sin_cos();

@@ -38,10 +38,18 @@ pub struct SigmaSummary {
     pub rot_deg: f64,
 }
 
-pub fn assess(stats: &EpochStats, sigma: &SigmaSummary, finite: bool, lim: &HealthLimits) -> HealthDoc {
+pub fn assess(
+    stats: &EpochStats,
+    sigma: &SigmaSummary,
+    finite: bool,
+    lim: &HealthLimits,
+) -> HealthDoc {
     let mut flags = Vec::new();
     if !finite {
-        return HealthDoc { state: HealthState::Fault, flags: vec!["DIVERGED".into()] };
+        return HealthDoc {
+            state: HealthState::Fault,
+            flags: vec!["DIVERGED".into()],
+        };
     }
     if stats.diverged {
         flags.push("DIVERGED".to_string());
@@ -50,11 +58,15 @@ pub fn assess(stats: &EpochStats, sigma: &SigmaSummary, finite: bool, lim: &Heal
         flags.push("LOW_FEATURES".to_string());
     }
     let rejected: usize = stats.rejected.iter().sum();
-    if stats.measurements > 0 && rejected as f64 > lim.max_reject_fraction * stats.measurements as f64 {
+    if stats.measurements > 0
+        && rejected as f64 > lim.max_reject_fraction * stats.measurements as f64
+    {
         flags.push("OUTLIERS_HIGH".to_string());
     }
     let fits = stats.dof == 0 || stats.chi2 / (stats.dof as f64) < lim.max_chi2_per_dof;
-    let small = sigma.f_px < lim.max_sigma_f_px && sigma.c_px < lim.max_sigma_c_px && sigma.rot_deg < lim.max_sigma_rot_deg;
+    let small = sigma.f_px < lim.max_sigma_f_px
+        && sigma.c_px < lim.max_sigma_c_px
+        && sigma.rot_deg < lim.max_sigma_rot_deg;
     let state = if stats.epoch < 2 {
         HealthState::Initialising
     } else if small && fits && flags.is_empty() {

@@ -28,6 +28,6 @@ pub const fn pose(slot: usize) -> usize {
 
 /// Calibration parameter names in state order (internal units), for tables and logs.
 pub const CALIB_NAMES: [&str; CALIB_DIM] = [
-    "L.df", "L.dcx", "L.dcy", "L.k1", "L.k2", "L.k3", "R.df", "R.dcx", "R.dcy", "R.k1", "R.k2", "R.k3", "b.y", "b.z",
-    "rot.x", "rot.y", "rot.z",
+    "L.df", "L.dcx", "L.dcy", "L.k1", "L.k2", "L.k3", "R.df", "R.dcx", "R.dcy", "R.k1", "R.k2",
+    "R.k3", "b.y", "b.z", "rot.x", "rot.y", "rot.z",
 ];

@@ -1,6 +1,7 @@
 //! srecal: recursive stereo auto-calibration (scale restraint equations) and system
 //! calibration against a GPS/INS. The math core is pure and I/O-free.
 
+pub mod batch;
 pub mod calib;
 pub mod camera;
 pub mod chi2;
@@ -8,10 +9,14 @@ pub mod dataset;
 pub mod document;
 pub mod estimator;
 pub mod geodesy;
+pub mod gnss;
+pub mod health;
 pub mod layout;
 pub mod metrics;
 pub mod motion;
+pub mod offline;
 pub mod pose;
+pub mod report;
 pub mod reprojection;
 pub mod sim;
 pub mod so3;
@@ -19,8 +24,3 @@ pub mod sre;
 pub mod srif;
 pub mod state;
 pub mod tracks;
-pub mod health;
-pub mod offline;
-pub mod report;
-pub mod batch;
-pub mod gnss;

@@ -5,15 +5,19 @@ use srecal::calib::paper_sre2;
 use srecal::dataset::Dataset;
 use srecal::document::Document;
 use srecal::estimator::Mode;
-use srecal::offline::{calibrate, config, nominal_calibration, PriorSigmas};
+use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
 use srecal::report::table;
-use srecal::sim::{simulate, Bump, SimOptions};
+use srecal::sim::{Bump, SimOptions, simulate};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "srecal", version, about = "Stereo camera auto-calibration with scale restraint equations (Gopaul, Wang & Hu 2016), recursive and in fixed memory")]
+#[command(
+    name = "srecal",
+    version,
+    about = "Stereo camera auto-calibration with scale restraint equations (Gopaul, Wang & Hu 2016), recursive and in fixed memory"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -77,6 +81,11 @@ enum Command {
         #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.1, 0.0, 0.0])]
         bump_deg: Vec<f64>,
     },
+    /// Decode a capture of a GPS/INS serial stream (NMEA 0183, $PASHR, NovAtel ASCII) and print each record as JSON Lines, then a summary on stderr
+    GnssDecode {
+        /// Capture file, or - for standard input
+        input: PathBuf,
+    },
     /// Run step 1 on a dataset folder and write calibration documents
     Calibrate {
         dataset: PathBuf,
@@ -113,36 +122,107 @@ type Result<T> = std::result::Result<T, String>;
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { seed, mode, init, verbose } => {
+        Command::Demo {
+            seed,
+            mode,
+            init,
+            verbose,
+        } => {
             let ds = simulate(&SimOptions::paper(seed));
-            eprintln!("simulated the paper preset: seed {seed}, {} epochs, {} correspondences", ds.epochs.len(), ds.rows.len());
-            calibrate_dataset(&ds, mode, init, &PriorSigmas::default(), None, None, verbose)
+            eprintln!(
+                "simulated the paper preset: seed {seed}, {} epochs, {} correspondences",
+                ds.epochs.len(),
+                ds.rows.len()
+            );
+            calibrate_dataset(
+                &ds,
+                mode,
+                init,
+                &PriorSigmas::default(),
+                None,
+                None,
+                verbose,
+            )
         }
-        Command::Simulate { preset, seed, out, points, noise, outliers, epochs, bump_epoch, bump_deg } => {
+        Command::Simulate {
+            preset,
+            seed,
+            out,
+            points,
+            noise,
+            outliers,
+            epochs,
+            bump_epoch,
+            bump_deg,
+        } => {
             if preset != "paper" {
-                return Err(format!("unknown preset {preset:?}: the only preset is \"paper\""));
+                return Err(format!(
+                    "unknown preset {preset:?}: the only preset is \"paper\""
+                ));
             }
             let o = SimOptions {
                 points_per_epoch: points,
                 pixel_sigma: noise,
                 outlier_fraction: outliers,
                 epochs,
-                bump: bump_epoch.map(|epoch| Bump { epoch, rotvec_deg: [bump_deg[0], bump_deg[1], bump_deg[2]] }),
+                bump: bump_epoch.map(|epoch| Bump {
+                    epoch,
+                    rotvec_deg: [bump_deg[0], bump_deg[1], bump_deg[2]],
+                }),
                 ..SimOptions::paper(seed)
             };
             check_sim(&o)?;
             let ds = simulate(&o);
-            ds.write(&out).map_err(|e| format!("cannot write the dataset to {}: {e}", out.display()))?;
-            eprintln!("wrote {}: {} epochs, {} correspondences", out.display(), ds.epochs.len(), ds.rows.len());
+            ds.write(&out)
+                .map_err(|e| format!("cannot write the dataset to {}: {e}", out.display()))?;
+            eprintln!(
+                "wrote {}: {} epochs, {} correspondences",
+                out.display(),
+                ds.epochs.len(),
+                ds.rows.len()
+            );
             Ok(())
         }
-        Command::Calibrate { dataset, mode, out, stream, init, config, verbose } => {
+        Command::GnssDecode { input } => {
+            let out = std::io::stdout().lock();
+            let summary = if input.as_os_str() == "-" {
+                srecal::gnss::decode(std::io::stdin().lock(), out)
+            } else {
+                let f = std::fs::File::open(&input)
+                    .map_err(|e| format!("cannot open {}: {e}", input.display()))?;
+                srecal::gnss::decode(std::io::BufReader::new(f), out)
+            };
+            match summary {
+                Ok(summary) => eprintln!("{summary}"),
+                // the reader of our output went away (e.g. `| head`): not an error
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
+                Err(e) => return Err(format!("decoding {} failed: {e}", input.display())),
+            }
+            Ok(())
+        }
+        Command::Calibrate {
+            dataset,
+            mode,
+            out,
+            stream,
+            init,
+            config,
+            verbose,
+        } => {
             let ds = Dataset::read(&dataset).map_err(|e| e.to_string())?;
             let prior = match config {
                 Some(p) => read_prior(&p)?,
                 None => PriorSigmas::default(),
             };
-            calibrate_dataset(&ds, mode, init, &prior, out.as_deref(), stream.as_deref(), verbose)
+            calibrate_dataset(
+                &ds,
+                mode,
+                init,
+                &prior,
+                out.as_deref(),
+                stream.as_deref(),
+                verbose,
+            )
         }
     }
 }
@@ -166,25 +246,38 @@ fn read_prior(path: &Path) -> Result<PriorSigmas> {
         #[serde(default)]
         prior: PriorSigmas,
     }
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let f: File = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(f.prior)
 }
 
-fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSigmas, out: Option<&Path>, stream: Option<&Path>, verbose: bool) -> Result<()> {
+fn calibrate_dataset(
+    ds: &Dataset,
+    mode: ModeArg,
+    init: InitArg,
+    prior: &PriorSigmas,
+    out: Option<&Path>,
+    stream: Option<&Path>,
+    verbose: bool,
+) -> Result<()> {
     let mode = match mode {
         ModeArg::Full => Mode::Full,
         ModeArg::Paper => Mode::Paper,
     };
     let mut stream_file = match stream {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(|e| format!("cannot create {}: {e}", p.display()))?)),
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).map_err(|e| format!("cannot create {}: {e}", p.display()))?,
+        )),
         None => None,
     };
     let mut write_err = None;
     let start = match (init, &ds.truth) {
         (InitArg::Nominal, _) => nominal_calibration(ds),
         (InitArg::Truth, Some(t)) => t.stereo_calibration(ds.info.left, ds.info.right),
-        (InitArg::Truth, None) => return Err("--init truth needs a truth.json in the dataset".into()),
+        (InitArg::Truth, None) => {
+            return Err("--init truth needs a truth.json in the dataset".into());
+        }
     };
     let outcome = calibrate(ds, start, config(ds, mode, prior), |doc| {
         if let Some(f) = stream_file.as_mut() {
@@ -197,7 +290,8 @@ fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSi
         return Err(format!("writing the stream failed: {e}"));
     }
     if let Some(mut f) = stream_file {
-        f.flush().map_err(|e| format!("writing the stream failed: {e}"))?;
+        f.flush()
+            .map_err(|e| format!("writing the stream failed: {e}"))?;
     }
     if let Some(p) = out {
         write_atomic(p, &outcome.last.to_json_pretty())?;
@@ -207,14 +301,31 @@ fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSi
             let s = &r.stats;
             eprintln!(
                 "epoch {:4}: rows {:4} measurements {:4} accepted {:4} rejected parallax/depth/triangulation/gate {:?} chi2/dof {:.3} passes {}{}",
-                s.epoch, s.rows_in, s.measurements, s.accepted, s.rejected, s.chi2 / s.dof.max(1) as f64, s.passes,
-                if s.diverged { " DIVERGED: update undone" } else { "" }
+                s.epoch,
+                s.rows_in,
+                s.measurements,
+                s.accepted,
+                s.rejected,
+                s.chi2 / s.dof.max(1) as f64,
+                s.passes,
+                if s.diverged {
+                    " DIVERGED: update undone"
+                } else {
+                    ""
+                }
             );
         }
     }
-    let rejected: usize = outcome.reports.iter().map(|r| r.stats.rejected.iter().sum::<usize>()).sum();
+    let rejected: usize = outcome
+        .reports
+        .iter()
+        .map(|r| r.stats.rejected.iter().sum::<usize>())
+        .sum();
     let accepted: usize = outcome.reports.iter().map(|r| r.stats.accepted).sum();
-    let (chi2, dof) = outcome.reports.iter().fold((0.0, 0), |(c, d), r| (c + r.stats.chi2, d + r.stats.dof));
+    let (chi2, dof) = outcome
+        .reports
+        .iter()
+        .fold((0.0, 0), |(c, d), r| (c + r.stats.chi2, d + r.stats.dof));
     println!(
         "mode {:?}: {} epochs in {:.3} s ({:.2} ms/epoch); measurements accepted {accepted}, rejected {rejected}; chi2/dof {:.3}; health {:?} {:?}",
         mode,
@@ -232,7 +343,16 @@ fn calibrate_dataset(ds: &Dataset, mode: ModeArg, init: InitArg, prior: &PriorSi
         p
     });
     let nominal = (ds.info.left.camera(), ds.info.right.camera());
-    print!("{}", table(&outcome.last, ds.truth.as_ref(), paper.as_ref(), (ds.info.width, ds.info.height), nominal));
+    print!(
+        "{}",
+        table(
+            &outcome.last,
+            ds.truth.as_ref(),
+            paper.as_ref(),
+            (ds.info.width, ds.info.height),
+            nominal
+        )
+    );
     Ok(())
 }
 
@@ -245,7 +365,9 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
     f.sync_all().map_err(err)?;
     std::fs::rename(&tmp, path).map_err(err)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(err)?;
+        std::fs::File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(err)?;
     }
     Ok(())
 }

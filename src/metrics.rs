@@ -33,7 +33,13 @@ pub fn ideal_map_error(est: &RadialCamera, truth: &RadialCamera, width: u32, hei
     rms(est, truth, width, height, ideal_point)
 }
 
-fn rms(est: &RadialCamera, truth: &RadialCamera, width: u32, height: u32, map: fn(&RadialCamera, &Vector2<f64>) -> Vector2<f64>) -> f64 {
+fn rms(
+    est: &RadialCamera,
+    truth: &RadialCamera,
+    width: u32,
+    height: u32,
+    map: fn(&RadialCamera, &Vector2<f64>) -> Vector2<f64>,
+) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     let half = (GRID as f64 - 1.0) / 2.0;
     for v in (0..height as usize).step_by(GRID) {
@@ -49,18 +55,31 @@ fn rms(est: &RadialCamera, truth: &RadialCamera, width: u32, height: u32, map: f
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::{paper_sre2, paper_truth, Nominal};
+    use crate::calib::{Nominal, paper_sre2, paper_truth};
 
     #[test]
     /// The issue quotes 0.95 / 1.30 px for the paper's SRE2; the ray map gives 0.80 / 1.32
     /// and the ideal-point map 0.86 / 1.29 here.
     fn paper_sre2_map_error_is_the_papers_figure() {
-        let nom = Nominal { f0: 686.2, cx0: 319.5, cy0: 239.5 };
+        let nom = Nominal {
+            f0: 686.2,
+            cx0: 319.5,
+            cy0: 239.5,
+        };
         let (t, e) = (paper_truth(nom), paper_sre2(nom));
         let l = map_error(&e.left, &t.left, 640, 480);
         let r = map_error(&e.right, &t.right, 640, 480);
-        assert!((l - 0.80).abs() < 0.02 && (r - 1.32).abs() < 0.02, "{l} {r}");
-        let (li, ri) = (ideal_map_error(&e.left, &t.left, 640, 480), ideal_map_error(&e.right, &t.right, 640, 480));
-        assert!((li - 0.86).abs() < 0.02 && (ri - 1.29).abs() < 0.02, "{li} {ri}");
+        assert!(
+            (l - 0.80).abs() < 0.02 && (r - 1.32).abs() < 0.02,
+            "{l} {r}"
+        );
+        let (li, ri) = (
+            ideal_map_error(&e.left, &t.left, 640, 480),
+            ideal_map_error(&e.right, &t.right, 640, 480),
+        );
+        assert!(
+            (li - 0.86).abs() < 0.02 && (ri - 1.29).abs() < 0.02,
+            "{li} {ri}"
+        );
     }
 }

@@ -6,13 +6,16 @@ use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
 use crate::dataset::Row;
 use crate::pose::Pose;
-use crate::reprojection::{triangulate, Geometry};
+use crate::reprojection::{Geometry, triangulate};
 use crate::so3::{exp, orthonormalize, skew};
 use nalgebra::{Matrix6, SMatrix, Vector2, Vector3, Vector6};
 
 /// Constant-velocity prediction of the pose after `b` given `a` before it.
 pub fn predict(a: &Pose, b: &Pose) -> Pose {
-    Pose { rot: orthonormalize(&(b.rot * (a.rot.transpose() * b.rot))), pos: b.pos + (b.pos - a.pos) }
+    Pose {
+        rot: orthonormalize(&(b.rot * (a.rot.transpose() * b.rot))),
+        pos: b.pos + (b.pos - a.pos),
+    }
 }
 
 /// Refine `guess` for the epoch of `rows`; `None` when too few points agree.
@@ -25,10 +28,20 @@ pub fn solve_pose<C: CameraModel>(
     sigma: f64,
     points: &mut [Vector3<f64>],
 ) -> Option<Pose> {
-    let geo = Geometry { min_parallax: 0.05f64.to_radians(), max_rel_sigma: 0.5, ..Geometry::default() };
+    let geo = Geometry {
+        min_parallax: 0.05f64.to_radians(),
+        max_rel_sigma: 0.5,
+        ..Geometry::default()
+    };
     let mut n = 0;
     for r in rows.iter().take(points.len()) {
-        if let Ok((p, _)) = triangulate(cal, core::slice::from_ref(prev), core::slice::from_ref(&r.prev), sigma, &geo) {
+        if let Ok((p, _)) = triangulate(
+            cal,
+            core::slice::from_ref(prev),
+            core::slice::from_ref(&r.prev),
+            sigma,
+            &geo,
+        ) {
             points[n] = p;
         } else {
             points[n] = Vector3::from_element(f64::NAN);
@@ -50,15 +63,24 @@ pub fn solve_pose<C: CameraModel>(
                     (y, skew(&y), -pose.rot.transpose())
                 } else {
                     let rt = cal.rot_rl.transpose();
-                    (rt * (y - cal.baseline), rt * skew(&y), -rt * pose.rot.transpose())
+                    (
+                        rt * (y - cal.baseline),
+                        rt * skew(&y),
+                        -rt * pose.rot.transpose(),
+                    )
                 };
                 let c = if cam == 0 { &cal.left } else { &cal.right };
                 let Some(pr) = c.project(&xc) else { continue };
                 let e = Vector2::new(r.cur[2 * cam], r.cur[2 * cam + 1]) - pr.pixel;
                 let mut j = SMatrix::<f64, 2, 6>::zeros();
-                j.fixed_view_mut::<2, 3>(0, 0).copy_from(&(pr.d_point * jth));
+                j.fixed_view_mut::<2, 3>(0, 0)
+                    .copy_from(&(pr.d_point * jth));
                 j.fixed_view_mut::<2, 3>(0, 3).copy_from(&(pr.d_point * jx));
-                let w = if e.norm() > huber { huber / e.norm() } else { 1.0 };
+                let w = if e.norm() > huber {
+                    huber / e.norm()
+                } else {
+                    1.0
+                };
                 h += j.transpose() * j * w;
                 g += j.transpose() * e * w;
                 used += 1;

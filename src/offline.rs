@@ -5,7 +5,7 @@ use crate::camera::{RadialCamera, RadialParams};
 use crate::dataset::Dataset;
 use crate::document::Document;
 use crate::estimator::{Config, EpochReport, Estimator, Mode};
-use crate::health::{assess, HealthLimits};
+use crate::health::{HealthLimits, assess};
 use crate::layout::CALIB_DIM;
 use crate::report::{document, sigma_summary};
 use nalgebra::{Matrix3, SVector, Vector3};
@@ -29,13 +29,28 @@ impl Default for PriorSigmas {
     /// correction at the corner of a 640×480, 50° image), narrow enough to keep the first
     /// epochs' Gauss–Newton steps sane.
     fn default() -> Self {
-        PriorSigmas { f_px: 20.0, c_px: 20.0, k1: 2e-6, k2: 2e-12, k3: 2e-18, baseline_m: 0.05, rot_deg: 2.0 }
+        PriorSigmas {
+            f_px: 20.0,
+            c_px: 20.0,
+            k1: 2e-6,
+            k2: 2e-12,
+            k3: 2e-18,
+            baseline_m: 0.05,
+            rot_deg: 2.0,
+        }
     }
 }
 
 impl PriorSigmas {
     pub fn internal(&self, f0: f64) -> SVector<f64, CALIB_DIM> {
-        let q = RadialParams { f: self.f_px, cx: self.c_px, cy: self.c_px, k1: self.k1, k2: self.k2, k3: self.k3 };
+        let q = RadialParams {
+            f: self.f_px,
+            cx: self.c_px,
+            cy: self.c_px,
+            k1: self.k1,
+            k2: self.k2,
+            k3: self.k3,
+        };
         let cam = RadialCamera::sigma_from_params(f0, &q);
         let mut s = SVector::<f64, CALIB_DIM>::zeros();
         s.fixed_rows_mut::<6>(0).copy_from(&cam);
@@ -82,7 +97,12 @@ pub struct Outcome {
 }
 
 /// Run step 1 over every epoch, handing each epoch's document to `sink`.
-pub fn calibrate(ds: &Dataset, init: StereoCalibration, cfg: Config, mut sink: impl FnMut(&Document)) -> Outcome {
+pub fn calibrate(
+    ds: &Dataset,
+    init: StereoCalibration,
+    cfg: Config,
+    mut sink: impl FnMut(&Document),
+) -> Outcome {
     let mut est = Estimator::new(init, cfg);
     let mut reports = Vec::with_capacity(ds.epochs.len());
     let mut seconds = 0.0;
@@ -92,13 +112,37 @@ pub fn calibrate(ds: &Dataset, init: StereoCalibration, cfg: Config, mut sink: i
         let rep = est.process(e.index, ds.rows_of(e.index));
         seconds += t0.elapsed().as_secs_f64();
         let cov = est.calib_covariance();
-        let finite = cov.iter().all(|x| x.is_finite()) && est.calibration().baseline.iter().all(|x| x.is_finite());
-        let health = assess(&rep.stats, &sigma_summary(&cov), finite, &HealthLimits::default());
+        let finite = cov.iter().all(|x| x.is_finite())
+            && est.calibration().baseline.iter().all(|x| x.is_finite());
+        let health = assess(
+            &rep.stats,
+            &sigma_summary(&cov),
+            finite,
+            &HealthLimits::default(),
+        );
         let doc = document(est.calibration(), &cov, e.t, e.index, health);
         sink(&doc);
         last = Some(doc);
         reports.push(rep);
     }
-    let last = last.unwrap_or_else(|| document(est.calibration(), &est.calib_covariance(), 0.0, 0, assess(&Default::default(), &sigma_summary(&est.calib_covariance()), true, &HealthLimits::default())));
-    Outcome { last, reports, estimator: est, seconds }
+    let last = last.unwrap_or_else(|| {
+        document(
+            est.calibration(),
+            &est.calib_covariance(),
+            0.0,
+            0,
+            assess(
+                &Default::default(),
+                &sigma_summary(&est.calib_covariance()),
+                true,
+                &HealthLimits::default(),
+            ),
+        )
+    });
+    Outcome {
+        last,
+        reports,
+        estimator: est,
+        seconds,
+    }
 }

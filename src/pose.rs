@@ -14,7 +14,10 @@ pub struct Pose {
 
 impl Pose {
     pub fn identity() -> Pose {
-        Pose { rot: Matrix3::identity(), pos: Vector3::zeros() }
+        Pose {
+            rot: Matrix3::identity(),
+            pos: Vector3::zeros(),
+        }
     }
 }
 
@@ -26,9 +29,15 @@ pub struct View {
 }
 
 pub fn left_view(p: &Pose) -> View {
-    View { rot: p.rot, centre: p.pos }
+    View {
+        rot: p.rot,
+        centre: p.pos,
+    }
 }
 
 pub fn right_view<C: CameraModel>(p: &Pose, cal: &StereoCalibration<C>) -> View {
-    View { rot: p.rot * cal.rot_rl, centre: p.pos + p.rot * cal.baseline }
+    View {
+        rot: p.rot * cal.rot_rl,
+        centre: p.pos + p.rot * cal.baseline,
+    }
 }

@@ -1,10 +1,12 @@
 //! Estimator output as calibration documents and as a table for a person.
 
 use crate::calib::StereoCalibration;
-use crate::camera::{RadialCamera, NI};
-use crate::document::{CameraDoc, Document, HealthDoc, RotationDoc, StereoDoc, StereoSigma, SCHEMA};
-use crate::layout::{BASELINE, CALIB, LEFT, RIGHT, ROT_RL};
+use crate::camera::{NI, RadialCamera};
+use crate::document::{
+    CameraDoc, Document, HealthDoc, RotationDoc, SCHEMA, StereoDoc, StereoSigma,
+};
 use crate::health::SigmaSummary;
+use crate::layout::{BASELINE, CALIB, LEFT, RIGHT, ROT_RL};
 use crate::metrics::{ideal_map_error, map_error};
 use nalgebra::SMatrix;
 use std::fmt::Write;
@@ -20,7 +22,13 @@ fn camera_doc(c: &RadialCamera, cov: &CalibCov, col: usize) -> CameraDoc {
     CameraDoc::new(&c.to_params(), &c.sigma_to_params(&s))
 }
 
-pub fn document(cal: &StereoCalibration, cov: &CalibCov, t: f64, epoch: u32, health: HealthDoc) -> Document {
+pub fn document(
+    cal: &StereoCalibration,
+    cov: &CalibCov,
+    t: f64,
+    epoch: u32,
+    health: HealthDoc,
+) -> Document {
     let rot_sd = [0, 1, 2].map(|i| sd(cov, ROT_RL + i).to_degrees());
     Document {
         schema: SCHEMA.to_string(),
@@ -31,7 +39,10 @@ pub fn document(cal: &StereoCalibration, cov: &CalibCov, t: f64, epoch: u32, hea
         stereo: StereoDoc {
             baseline_m: cal.baseline.into(),
             rotation_right_to_left: RotationDoc::from_matrix(&cal.rot_rl),
-            sigma: StereoSigma { baseline_m: [0.0, sd(cov, BASELINE), sd(cov, BASELINE + 1)], rotvec_deg: rot_sd },
+            sigma: StereoSigma {
+                baseline_m: [0.0, sd(cov, BASELINE), sd(cov, BASELINE + 1)],
+                rotvec_deg: rot_sd,
+            },
         },
         system: None,
         health,
@@ -52,16 +63,31 @@ fn rows(d: &Document) -> Vec<(String, f64, f64)> {
     let mut v = Vec::new();
     for (n, c) in [("left", &d.left), ("right", &d.right)] {
         let s = &c.sigma;
-        for (k, x, e) in [("f", c.f, s.f), ("cx", c.cx, s.cx), ("cy", c.cy, s.cy), ("k1", c.k1, s.k1), ("k2", c.k2, s.k2), ("k3", c.k3, s.k3)] {
+        for (k, x, e) in [
+            ("f", c.f, s.f),
+            ("cx", c.cx, s.cx),
+            ("cy", c.cy, s.cy),
+            ("k1", c.k1, s.k1),
+            ("k2", c.k2, s.k2),
+            ("k3", c.k3, s.k3),
+        ] {
             v.push((format!("{n}.{k}"), x, e));
         }
     }
     let st = &d.stereo;
     for (i, a) in ["y", "z"].iter().enumerate() {
-        v.push((format!("baseline.{a} m"), st.baseline_m[i + 1], st.sigma.baseline_m[i + 1]));
+        v.push((
+            format!("baseline.{a} m"),
+            st.baseline_m[i + 1],
+            st.sigma.baseline_m[i + 1],
+        ));
     }
     for (i, a) in ["x", "y", "z"].iter().enumerate() {
-        v.push((format!("rot_rl.{a} deg"), st.rotation_right_to_left.rotvec_deg[i], st.sigma.rotvec_deg[i]));
+        v.push((
+            format!("rot_rl.{a} deg"),
+            st.rotation_right_to_left.rotvec_deg[i],
+            st.sigma.rotvec_deg[i],
+        ));
     }
     v
 }
@@ -70,8 +96,14 @@ fn rows(d: &Document) -> Vec<(String, f64, f64)> {
 /// error vector Log(Ĉᵀ C) per axis, as conventions.md defines its sigma.
 pub fn normalised_errors(est: &Document, truth: &Document) -> Vec<(String, f64)> {
     let (e, t) = (rows(est), rows(truth));
-    let mut out: Vec<(String, f64)> = e.iter().zip(t.iter()).take(14).map(|(a, b)| (a.0.clone(), (a.1 - b.1) / a.2)).collect();
-    let c = est.stereo.rotation_right_to_left.to_matrix().transpose() * truth.stereo.rotation_right_to_left.to_matrix();
+    let mut out: Vec<(String, f64)> = e
+        .iter()
+        .zip(t.iter())
+        .take(14)
+        .map(|(a, b)| (a.0.clone(), (a.1 - b.1) / a.2))
+        .collect();
+    let c = est.stereo.rotation_right_to_left.to_matrix().transpose()
+        * truth.stereo.rotation_right_to_left.to_matrix();
     let d = crate::so3::log(&c).map(f64::to_degrees);
     for i in 0..3 {
         out.push((e[14 + i].0.clone(), -d[i] / e[14 + i].2));
@@ -81,17 +113,33 @@ pub fn normalised_errors(est: &Document, truth: &Document) -> Vec<(String, f64)>
 
 /// The table printed at the end of `srecal calibrate`: estimate ± σ, and where a truth
 /// exists, truth, error and error/σ; the paper's SRE2 column where given.
-pub fn table(est: &Document, truth: Option<&Document>, paper: Option<&Document>, size: (u32, u32), nominal: (RadialCamera, RadialCamera)) -> String {
+pub fn table(
+    est: &Document,
+    truth: Option<&Document>,
+    paper: Option<&Document>,
+    size: (u32, u32),
+    nominal: (RadialCamera, RadialCamera),
+) -> String {
     let mut s = String::new();
     let e = rows(est);
     let t = truth.map(rows);
     let p = paper.map(rows);
     let ne = truth.map(|t| normalised_errors(est, t));
-    let _ = writeln!(s, "{:<16} {:>14} {:>11} {:>14} {:>11} {:>7} {:>14}", "parameter", "estimate", "sigma", "truth", "error", "err/sd", "paper SRE2");
+    let _ = writeln!(
+        s,
+        "{:<16} {:>14} {:>11} {:>14} {:>11} {:>7} {:>14}",
+        "parameter", "estimate", "sigma", "truth", "error", "err/sd", "paper SRE2"
+    );
     for (i, (name, x, sd)) in e.iter().enumerate() {
         let _ = write!(s, "{name:<16} {x:>14.6e} {sd:>11.3e}");
         if let (Some(t), Some(ne)) = (&t, &ne) {
-            let _ = write!(s, " {:>14.6e} {:>11.3e} {:>7.2}", t[i].1, x - t[i].1, ne[i].1);
+            let _ = write!(
+                s,
+                " {:>14.6e} {:>11.3e} {:>7.2}",
+                t[i].1,
+                x - t[i].1,
+                ne[i].1
+            );
         }
         if let Some(p) = &p {
             let _ = write!(s, " {:>14.6e}", p[i].1);
@@ -100,13 +148,30 @@ pub fn table(est: &Document, truth: Option<&Document>, paper: Option<&Document>,
     }
     if let Some(truth) = truth {
         let (w, h) = size;
-        let cams = |d: &Document| d.stereo_calibration(nominal_of(&nominal.0), nominal_of(&nominal.1));
+        let cams =
+            |d: &Document| d.stereo_calibration(nominal_of(&nominal.0), nominal_of(&nominal.1));
         let (ce, ct) = (cams(est), cams(truth));
         let cp = paper.map(cams);
-        for (name, f) in [("ray map", map_error as fn(&RadialCamera, &RadialCamera, u32, u32) -> f64), ("ideal-point map", ideal_map_error)] {
-            let _ = write!(s, "{name} error (px, RMS over the image): left {:.3}  right {:.3}", f(&ce.left, &ct.left, w, h), f(&ce.right, &ct.right, w, h));
+        for (name, f) in [
+            (
+                "ray map",
+                map_error as fn(&RadialCamera, &RadialCamera, u32, u32) -> f64,
+            ),
+            ("ideal-point map", ideal_map_error),
+        ] {
+            let _ = write!(
+                s,
+                "{name} error (px, RMS over the image): left {:.3}  right {:.3}",
+                f(&ce.left, &ct.left, w, h),
+                f(&ce.right, &ct.right, w, h)
+            );
             if let Some(cp) = &cp {
-                let _ = write!(s, "   paper SRE2: left {:.3}  right {:.3}", f(&cp.left, &ct.left, w, h), f(&cp.right, &ct.right, w, h));
+                let _ = write!(
+                    s,
+                    "   paper SRE2: left {:.3}  right {:.3}",
+                    f(&cp.left, &ct.left, w, h),
+                    f(&cp.right, &ct.right, w, h)
+                );
             }
             let _ = writeln!(s);
         }
@@ -115,12 +180,19 @@ pub fn table(est: &Document, truth: Option<&Document>, paper: Option<&Document>,
 }
 
 fn nominal_of(c: &RadialCamera) -> crate::calib::Nominal {
-    crate::calib::Nominal { f0: c.f0, cx0: c.cx0, cy0: c.cy0 }
+    crate::calib::Nominal {
+        f0: c.f0,
+        cx0: c.cx0,
+        cy0: c.cy0,
+    }
 }
 
 /// Replace the stereo values of a document by those of `cal` (sigmas untouched).
 pub fn with_calibration(d: &mut Document, cal: &StereoCalibration) {
-    let keep = |c: &CameraDoc, cam: &RadialCamera| CameraDoc { sigma: c.sigma, ..CameraDoc::new(&cam.to_params(), &cam.to_params()) };
+    let keep = |c: &CameraDoc, cam: &RadialCamera| CameraDoc {
+        sigma: c.sigma,
+        ..CameraDoc::new(&cam.to_params(), &cam.to_params())
+    };
     d.left = keep(&d.left, &cal.left);
     d.right = keep(&d.right, &cal.right);
     d.stereo.baseline_m = cal.baseline.into();

@@ -6,7 +6,7 @@
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, NI};
 use crate::layout::{BASELINE, LEFT, N, POSE_DIM, RIGHT, ROT_RL};
-use crate::pose::{left_view, right_view, Pose, View};
+use crate::pose::{Pose, View, left_view, right_view};
 use crate::so3::skew;
 use crate::srif::{Block, MAX_ROWS};
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
@@ -36,7 +36,12 @@ pub struct Geometry {
 
 impl Default for Geometry {
     fn default() -> Self {
-        Geometry { min_parallax: 0.2f64.to_radians(), min_depth: 1.0, max_depth: 200.0, max_rel_sigma: 0.05 }
+        Geometry {
+            min_parallax: 0.2f64.to_radians(),
+            min_depth: 1.0,
+            max_depth: 200.0,
+            max_rel_sigma: 0.05,
+        }
     }
 }
 
@@ -153,25 +158,45 @@ pub fn residuals<C: CameraModel>(
         for cam in 0..2 {
             let row = 4 * j + 2 * cam;
             let (xc, dxc_dth, dxc_dx, dxc_dp) = if cam == 0 {
-                (y, skew(&y), -poses[j].rot.transpose(), poses[j].rot.transpose())
+                (
+                    y,
+                    skew(&y),
+                    -poses[j].rot.transpose(),
+                    poses[j].rot.transpose(),
+                )
             } else {
                 let rt = cal.rot_rl.transpose();
-                (rt * (y - cal.baseline), rt * skew(&y), -rt * poses[j].rot.transpose(), rt * poses[j].rot.transpose())
+                (
+                    rt * (y - cal.baseline),
+                    rt * skew(&y),
+                    -rt * poses[j].rot.transpose(),
+                    rt * poses[j].rot.transpose(),
+                )
             };
             let pr = camera(cal, cam).project(&xc).ok_or(Reject::Depth)?;
             let e = pixel(o, cam) - pr.pixel;
             let jp = pr.d_point;
             if !cols.fixed[j] {
-                block.fixed_view_mut::<2, 3>(row, pc).copy_from(&(jp * dxc_dth));
-                block.fixed_view_mut::<2, 3>(row, pc + 3).copy_from(&(jp * dxc_dx));
+                block
+                    .fixed_view_mut::<2, 3>(row, pc)
+                    .copy_from(&(jp * dxc_dth));
+                block
+                    .fixed_view_mut::<2, 3>(row, pc + 3)
+                    .copy_from(&(jp * dxc_dx));
             }
             let cc = if cam == 0 { LEFT } else { RIGHT };
-            block.fixed_view_mut::<2, NI>(row, cc).copy_from(&pr.d_param);
+            block
+                .fixed_view_mut::<2, NI>(row, cc)
+                .copy_from(&pr.d_param);
             if cam == 1 {
                 let rt = cal.rot_rl.transpose();
                 let db = -jp * rt;
-                block.fixed_view_mut::<2, 2>(row, BASELINE).copy_from(&db.fixed_columns::<2>(1));
-                block.fixed_view_mut::<2, 3>(row, ROT_RL).copy_from(&(jp * skew(&xc)));
+                block
+                    .fixed_view_mut::<2, 2>(row, BASELINE)
+                    .copy_from(&db.fixed_columns::<2>(1));
+                block
+                    .fixed_view_mut::<2, 3>(row, ROT_RL)
+                    .copy_from(&(jp * skew(&xc)));
             }
             block[(row, N)] = e.x;
             block[(row + 1, N)] = e.y;

@@ -10,8 +10,8 @@ use crate::calib::{self, Nominal, StereoCalibration, SystemCalibration};
 use crate::camera::RadialParams;
 use crate::dataset::{Dataset, DatasetInfo, Epoch, GpsIns, Row, Skipped};
 use crate::document::{
-    CameraDoc, CameraSigma, Document, HealthDoc, HealthState, RotationDoc, StereoDoc, StereoSigma, SystemDoc,
-    SystemSigma, SCHEMA,
+    CameraDoc, CameraSigma, Document, HealthDoc, HealthState, RotationDoc, SCHEMA, StereoDoc,
+    StereoSigma, SystemDoc, SystemSigma,
 };
 use crate::geodesy::Tangent;
 use crate::so3;
@@ -31,7 +31,11 @@ pub const BASELINE_NOMINAL_M: f64 = 0.65;
 /// GPS time of epoch 0.
 pub const T0: f64 = 1000.0;
 /// Geodetic position of the first GPS/INS fix (York University, Toronto); n is its tangent.
-pub const REFERENCE: Tangent = Tangent { lat: 43.7735, lon: -79.5019, h: 190.0 };
+pub const REFERENCE: Tangent = Tangent {
+    lat: 43.7735,
+    lon: -79.5019,
+    h: 190.0,
+};
 /// Landmarks are observed between these distances from the left camera centre (m).
 pub const RANGE_M: (f64, f64) = (15.0, 25.0);
 pub const GPSINS_RATE_HZ: f64 = 50.0;
@@ -64,7 +68,9 @@ pub struct Bump {
 pub enum GnssNoise {
     White,
     /// First-order Gauss–Markov with correlation time `tau_s`, same stationary sigma.
-    GaussMarkov { tau_s: f64 },
+    GaussMarkov {
+        tau_s: f64,
+    },
 }
 
 impl SimOptions {
@@ -164,13 +170,19 @@ fn advance((x, y, psi): (f64, f64, f64), l: f64, k: f64) -> (f64, f64, f64) {
         (x + l * psi.cos(), y + l * psi.sin(), psi)
     } else {
         let p2 = psi + k * l;
-        (x + (p2.sin() - psi.sin()) / k, y + (psi.cos() - p2.cos()) / k, p2)
+        (
+            x + (p2.sin() - psi.sin()) / k,
+            y + (psi.cos() - p2.cos()) / k,
+            p2,
+        )
     }
 }
 
 impl Trajectory {
     fn new(t_first_fix: f64) -> Self {
-        let mut t = Trajectory { origin: Vector3::zeros() };
+        let mut t = Trajectory {
+            origin: Vector3::zeros(),
+        };
         t.origin = t.raw_position(t_first_fix - T0);
         t
     }
@@ -225,7 +237,10 @@ impl Trajectory {
     /// C_b^n and X_b^n (m) at GPS time t.
     pub fn body(&self, t: f64) -> (Matrix3<f64>, Vector3<f64>) {
         let (r, p, h) = self.euler(t);
-        (euler_to_dcm(r, p, h), self.raw_position(t - T0) - self.origin)
+        (
+            euler_to_dcm(r, p, h),
+            self.raw_position(t - T0) - self.origin,
+        )
     }
 }
 
@@ -240,7 +255,11 @@ pub fn euler_to_dcm(roll: f64, pitch: f64, heading: f64) -> Matrix3<f64> {
 /// Inverse of [`euler_to_dcm`] (roll, pitch, heading in radians, heading in (−π, π]).
 pub fn dcm_to_euler(c: &Matrix3<f64>) -> (f64, f64, f64) {
     let pitch = (-c[(2, 0)]).clamp(-1.0, 1.0).asin();
-    (c[(2, 1)].atan2(c[(2, 2)]), pitch, c[(1, 0)].atan2(c[(0, 0)]))
+    (
+        c[(2, 1)].atan2(c[(2, 2)]),
+        pitch,
+        c[(1, 0)].atan2(c[(0, 0)]),
+    )
 }
 
 // ---------------------------------------------------------------- scene
@@ -323,8 +342,15 @@ struct Scene {
 const CONE: (f64, f64) = (0.48, 0.36);
 
 impl Scene {
-    fn new(o: &SimOptions, stereo: &StereoCalibration, system: &SystemCalibration, traj: &Trajectory) -> Self {
-        let bumped = o.bump.map(|b| (b.epoch, stereo.rot_rl * so3::from_rotvec_deg(b.rotvec_deg)));
+    fn new(
+        o: &SimOptions,
+        stereo: &StereoCalibration,
+        system: &SystemCalibration,
+        traj: &Trajectory,
+    ) -> Self {
+        let bumped = o
+            .bump
+            .map(|b| (b.epoch, stereo.rot_rl * so3::from_rotvec_deg(b.rotvec_deg)));
         let rigs: Vec<Rig> = (0..o.epochs)
             .map(|k| {
                 let (c_bn, x_b) = traj.body(epoch_time(o, k));
@@ -332,7 +358,11 @@ impl Scene {
                     Some((e, r)) if k as u32 >= e => r,
                     _ => stereo.rot_rl,
                 };
-                Rig { rot: c_bn * system.rot_cb, pos: x_b + c_bn * system.lever_arm, rot_rl }
+                Rig {
+                    rot: c_bn * system.rot_cb,
+                    pos: x_b + c_bn * system.lever_arm,
+                    rot_rl,
+                }
             })
             .collect();
         let b = stereo.baseline * system.scale;
@@ -351,7 +381,8 @@ impl Scene {
     fn in_range(&self, j: usize, p: &V3) -> Option<V3> {
         let d = sub(p, &self.centres[j]);
         let r2 = norm2(&d);
-        (r2 >= RANGE_M.0 * RANGE_M.0 && r2 <= RANGE_M.1 * RANGE_M.1).then(|| mul(&self.to_cam[j], &d))
+        (r2 >= RANGE_M.0 * RANGE_M.0 && r2 <= RANGE_M.1 * RANGE_M.1)
+            .then(|| mul(&self.to_cam[j], &d))
     }
 
     /// Inside epoch j's sampling slab: the cone CONE at RANGE_M from the left camera.
@@ -363,7 +394,10 @@ impl Scene {
     fn observe(&self, j: usize, p: &V3) -> Option<[f64; 4]> {
         let pl = self.in_range(j, p).filter(in_cone)?;
         let l = in_image(self.left.project(&pl)?)?;
-        let r = in_image(self.right.project(&mul(&self.to_right[j], &sub(&pl, &self.baseline)))?)?;
+        let r = in_image(
+            self.right
+                .project(&mul(&self.to_right[j], &sub(&pl, &self.baseline)))?,
+        )?;
         Some([l[0], l[1], r[0], r[1]])
     }
 }
@@ -373,7 +407,8 @@ fn in_cone(pc: &V3) -> bool {
 }
 
 fn in_image(px: [f64; 2]) -> Option<[f64; 2]> {
-    let inside = px[0] >= 0.0 && px[0] <= (WIDTH - 1) as f64 && px[1] >= 0.0 && px[1] <= (HEIGHT - 1) as f64;
+    let inside =
+        px[0] >= 0.0 && px[0] <= (WIDTH - 1) as f64 && px[1] >= 0.0 && px[1] <= (HEIGHT - 1) as f64;
     inside.then_some(px)
 }
 
@@ -403,7 +438,10 @@ fn slab_box() -> (V3, V3) {
     let (a, b) = CONE;
     let r1 = RANGE_M.1;
     let (xm, ym) = (r1 * a / (1.0 + a * a).sqrt(), r1 * b / (1.0 + b * b).sqrt());
-    ([-xm, -ym, RANGE_M.0 / (1.0 + a * a + b * b).sqrt()], [xm, ym, r1])
+    (
+        [-xm, -ym, RANGE_M.0 / (1.0 + a * a + b * b).sqrt()],
+        [xm, ym, r1],
+    )
 }
 
 /// A Poisson process of the given density (m⁻³) over the union of the epochs' slabs:
@@ -414,7 +452,11 @@ fn generate(scene: &Scene, density: f64, rng: &mut StdRng) -> Vec<Landmark> {
     let volume: f64 = (0..3).map(|i| hi[i] - lo[i]).product();
     let mut out = Vec::new();
     for k in 0..scene.rigs.len() {
-        let n = if density > 0.0 { Poisson::new(density * volume).unwrap().sample(rng) as usize } else { 0 };
+        let n = if density > 0.0 {
+            Poisson::new(density * volume).unwrap().sample(rng) as usize
+        } else {
+            0
+        };
         let to_n = m3(&scene.rigs[k].rot);
         for _ in 0..n {
             let pc: V3 = [0, 1, 2].map(|i| rng.gen_range(lo[i]..hi[i]));
@@ -429,7 +471,9 @@ fn generate(scene: &Scene, density: f64, rng: &mut StdRng) -> Vec<Landmark> {
                 continue;
             }
             // Observable ⊂ slab, so no epoch before k can observe it.
-            let obs = (k..scene.rigs.len()).filter_map(|j| Some((j as u32, scene.observe(j, &p)?))).collect();
+            let obs = (k..scene.rigs.len())
+                .filter_map(|j| Some((j as u32, scene.observe(j, &p)?)))
+                .collect();
             out.push(Landmark { p, u, obs });
         }
     }
@@ -471,7 +515,12 @@ fn make_rows(lms: &[Landmark], sigma: f64, rng: &mut StdRng, next_id: &mut u64) 
         let noisy: Vec<(u32, [f64; 4])> = lm
             .obs
             .iter()
-            .map(|(e, px)| (*e, px.map(|x| x + sigma * rng.sample::<f64, _>(StandardNormal))))
+            .map(|(e, px)| {
+                (
+                    *e,
+                    px.map(|x| x + sigma * rng.sample::<f64, _>(StandardNormal)),
+                )
+            })
             .collect();
         let mut id = None;
         for w in noisy.windows(2) {
@@ -480,7 +529,12 @@ fn make_rows(lms: &[Landmark], sigma: f64, rng: &mut StdRng, next_id: &mut u64) 
                 continue;
             }
             let track = *id.get_or_insert_with(|| fresh(next_id));
-            rows.push(Row { epoch: w[1].0, cur: w[1].1, prev: w[0].1, track: Some(track) });
+            rows.push(Row {
+                epoch: w[1].0,
+                cur: w[1].1,
+                prev: w[0].1,
+                track: Some(track),
+            });
         }
     }
     rows.sort_by_key(|r| r.epoch);
@@ -501,7 +555,11 @@ fn add_outliers(rows: &mut [Row], fraction: f64, rng: &mut StdRng, next_id: &mut
     for i in rand::seq::index::sample(rng, rows.len(), m) {
         bad[i] = true;
         let view = rng.gen_range(0..4);
-        let px = if view < 2 { &mut rows[i].cur } else { &mut rows[i].prev };
+        let px = if view < 2 {
+            &mut rows[i].cur
+        } else {
+            &mut rows[i].prev
+        };
         let at = 2 * (view % 2);
         let moved = displace([px[at], px[at + 1]], rng);
         px[at..at + 2].copy_from_slice(&moved);
@@ -557,7 +615,11 @@ impl GnssError {
     }
 
     fn step(&mut self, first: bool, rng: &mut StdRng) -> [f64; 6] {
-        let q = if first { 1.0 } else { (1.0 - self.phi * self.phi).sqrt() };
+        let q = if first {
+            1.0
+        } else {
+            (1.0 - self.phi * self.phi).sqrt()
+        };
         let phi = if first { 0.0 } else { self.phi };
         for i in 0..6 {
             let n: f64 = rng.sample(StandardNormal);
@@ -569,7 +631,13 @@ impl GnssError {
 
 /// 50 Hz samples of the IMU-centre solution. Attitude is reported in the local level frame
 /// at the current position, C_b^l = (C_l^n)ᵀ C_b^n (conventions "Attitude from a GPS/INS").
-fn gpsins(traj: &Trajectory, t_start: f64, t_end: f64, noise: GnssNoise, rng: &mut StdRng) -> Vec<GpsIns> {
+fn gpsins(
+    traj: &Trajectory,
+    t_start: f64,
+    t_end: f64,
+    noise: GnssNoise,
+    rng: &mut StdRng,
+) -> Vec<GpsIns> {
     let dt = 1.0 / GPSINS_RATE_HZ;
     let n = ((t_end - t_start) * GPSINS_RATE_HZ - 1e-9).ceil() as usize;
     let mut err = GnssError::new(noise, dt);
@@ -604,14 +672,30 @@ fn wrap_360(deg: f64) -> f64 {
 // ---------------------------------------------------------------- documents
 
 fn camera_doc(q: &RadialParams) -> CameraDoc {
-    CameraDoc { f: q.f, cx: q.cx, cy: q.cy, k1: q.k1, k2: q.k2, k3: q.k3, sigma: CameraSigma::default() }
+    CameraDoc {
+        f: q.f,
+        cx: q.cx,
+        cy: q.cy,
+        k1: q.k1,
+        k2: q.k2,
+        k3: q.k3,
+        sigma: CameraSigma::default(),
+    }
 }
 
 fn rotation_doc(c: &Matrix3<f64>) -> RotationDoc {
-    RotationDoc { quat_wxyz: so3::to_quat_wxyz(c), rotvec_deg: so3::rotvec_deg(c) }
+    RotationDoc {
+        quat_wxyz: so3::to_quat_wxyz(c),
+        rotvec_deg: so3::rotvec_deg(c),
+    }
 }
 
-fn truth_document(stereo: &StereoCalibration, system: &SystemCalibration, t: f64, epoch: u64) -> Document {
+fn truth_document(
+    stereo: &StereoCalibration,
+    system: &SystemCalibration,
+    t: f64,
+    epoch: u64,
+) -> Document {
     let b = stereo.baseline;
     Document {
         schema: SCHEMA.to_string(),
@@ -622,15 +706,25 @@ fn truth_document(stereo: &StereoCalibration, system: &SystemCalibration, t: f64
         stereo: StereoDoc {
             baseline_m: [b.x, b.y, b.z],
             rotation_right_to_left: rotation_doc(&stereo.rot_rl),
-            sigma: StereoSigma { baseline_m: [0.0; 3], rotvec_deg: [0.0; 3] },
+            sigma: StereoSigma {
+                baseline_m: [0.0; 3],
+                rotvec_deg: [0.0; 3],
+            },
         },
         system: Some(SystemDoc {
             lever_arm_m: [system.lever_arm.x, system.lever_arm.y, system.lever_arm.z],
             scale: system.scale,
             rotation_camera_to_body: rotation_doc(&system.rot_cb),
-            sigma: SystemSigma { lever_arm_m: [0.0; 3], scale: 0.0, rotvec_deg: [0.0; 3] },
+            sigma: SystemSigma {
+                lever_arm_m: [0.0; 3],
+                scale: 0.0,
+                rotvec_deg: [0.0; 3],
+            },
         }),
-        health: HealthDoc { state: HealthState::Calibrated, flags: Vec::new() },
+        health: HealthDoc {
+            state: HealthState::Calibrated,
+            flags: Vec::new(),
+        },
     }
 }
 
@@ -646,12 +740,23 @@ fn description(o: &SimOptions) -> String {
     format!(
         "srecal simulation, preset paper-fig8 (Gopaul et al. 2016): seed {}, {} epochs at {} Hz, {} points/epoch, \
          pixel noise {} px, outliers {}, bump {}, gnss noise {}",
-        o.seed, o.epochs, o.rate_hz, o.points_per_epoch, o.pixel_sigma, o.outlier_fraction, bump, gnss
+        o.seed,
+        o.epochs,
+        o.rate_hz,
+        o.points_per_epoch,
+        o.pixel_sigma,
+        o.outlier_fraction,
+        bump,
+        gnss
     )
 }
 
 fn nominal() -> Nominal {
-    Nominal { f0: F0, cx0: CX0, cy0: CY0 }
+    Nominal {
+        f0: F0,
+        cx0: CX0,
+        cy0: CY0,
+    }
 }
 
 fn info(o: &SimOptions) -> DatasetInfo {
@@ -690,8 +795,19 @@ pub fn simulate_with_truth(o: &SimOptions) -> (Dataset, SimTruth) {
     let lms = landmarks(&scene, o, &mut stream(o.seed, 1));
     let mut next_id = 0;
     let mut rows = make_rows(&lms, o.pixel_sigma, &mut stream(o.seed, 2), &mut next_id);
-    add_outliers(&mut rows, o.outlier_fraction, &mut stream(o.seed, 3), &mut next_id);
-    let gps = gpsins(&traj, t_first, t_last + GPSINS_MARGIN_S, o.gnss_noise, &mut stream(o.seed, 4));
+    add_outliers(
+        &mut rows,
+        o.outlier_fraction,
+        &mut stream(o.seed, 3),
+        &mut next_id,
+    );
+    let gps = gpsins(
+        &traj,
+        t_first,
+        t_last + GPSINS_MARGIN_S,
+        o.gnss_noise,
+        &mut stream(o.seed, 4),
+    );
 
     let bumped = o.bump.map(|b| {
         let mut s = stereo.clone();
@@ -706,13 +822,26 @@ pub fn simulate_with_truth(o: &SimOptions) -> (Dataset, SimTruth) {
     let doc = truth_document(final_stereo, &system, t_last, last_epoch);
     let dataset = Dataset {
         info: info(o),
-        epochs: (0..o.epochs).map(|k| Epoch { index: k as u32, t: epoch_time(o, k) }).collect(),
+        epochs: (0..o.epochs)
+            .map(|k| Epoch {
+                index: k as u32,
+                t: epoch_time(o, k),
+            })
+            .collect(),
         rows,
         gpsins: gps,
         truth: Some(doc),
         skipped: Skipped::default(),
     };
-    let truth = sim_truth(&scene, &traj, o, stereo, bumped, system, lms.iter().map(|l| Vector3::from(l.p)).collect());
+    let truth = sim_truth(
+        &scene,
+        &traj,
+        o,
+        stereo,
+        bumped,
+        system,
+        lms.iter().map(|l| Vector3::from(l.p)).collect(),
+    );
     (dataset, truth)
 }
 
@@ -726,11 +855,17 @@ fn sim_truth(
     system: SystemCalibration,
     landmarks: Vec<Vector3<f64>>,
 ) -> SimTruth {
-    let (rot0, x0) = scene.rigs.first().map_or((Matrix3::identity(), Vector3::zeros()), |r| (r.rot, r.pos));
+    let (rot0, x0) = scene
+        .rigs
+        .first()
+        .map_or((Matrix3::identity(), Vector3::zeros()), |r| (r.rot, r.pos));
     let cameras = scene
         .rigs
         .iter()
-        .map(|r| TruePose { rot: rot0.transpose() * r.rot, pos: rot0.transpose() * (r.pos - x0) / system.scale })
+        .map(|r| TruePose {
+            rot: rot0.transpose() * r.rot,
+            pos: rot0.transpose() * (r.pos - x0) / system.scale,
+        })
         .collect();
     let bodies = (0..o.epochs)
         .map(|k| {
@@ -764,13 +899,20 @@ mod tests {
             let fast = FastCamera(cam.to_params());
             for i in 0..=20 {
                 for j in 0..=20 {
-                    let p = [-0.5 + 0.05 * i as f64, -0.38 + 0.038 * j as f64, 1.0].map(|x| x * 17.0);
+                    let p =
+                        [-0.5 + 0.05 * i as f64, -0.38 + 0.038 * j as f64, 1.0].map(|x| x * 17.0);
                     let a = fast.project(&p).unwrap();
                     let b = cam.project(&Vector3::from(p)).unwrap().pixel;
-                    assert!((a[0] - b.x).abs() < 1e-9 && (a[1] - b.y).abs() < 1e-9, "{a:?} {b}");
+                    assert!(
+                        (a[0] - b.x).abs() < 1e-9 && (a[1] - b.y).abs() < 1e-9,
+                        "{a:?} {b}"
+                    );
                 }
             }
-            assert!(fast.project(&[0.0, 0.0, 5.0]).is_some_and(|px| px == [fast.0.cx, fast.0.cy]));
+            assert!(
+                fast.project(&[0.0, 0.0, 5.0])
+                    .is_some_and(|px| px == [fast.0.cx, fast.0.cy])
+            );
             assert!(fast.project(&[1.0, 1.0, -5.0]).is_none());
         }
     }
@@ -788,10 +930,19 @@ mod tests {
     fn slab_box_contains_the_slab() {
         let (lo, hi) = slab_box();
         let (a, b) = CONE;
-        for &(u, v, r) in &[(a, b, 15.0), (a, 0.0, 25.0), (0.0, b, 25.0), (0.0, 0.0, 25.0), (-a, -b, 15.0)] {
+        for &(u, v, r) in &[
+            (a, b, 15.0),
+            (a, 0.0, 25.0),
+            (0.0, b, 25.0),
+            (0.0, 0.0, 25.0),
+            (-a, -b, 15.0),
+        ] {
             let n = (1.0 + u * u + v * v).sqrt();
             let p = [u * r / n, v * r / n, r / n];
-            assert!((0..3).all(|i| p[i] >= lo[i] - 1e-12 && p[i] <= hi[i] + 1e-12), "{p:?}");
+            assert!(
+                (0..3).all(|i| p[i] >= lo[i] - 1e-12 && p[i] <= hi[i] + 1e-12),
+                "{p:?}"
+            );
         }
     }
 }

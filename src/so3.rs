@@ -14,7 +14,11 @@ pub fn exp(v: &Vector3<f64>) -> Matrix3<f64> {
 /// and atan2, so that tiny rotations (the error states) keep full relative precision.
 pub fn log(c: &Matrix3<f64>) -> Vector3<f64> {
     let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*c));
-    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
+    let (w, v) = if q.w < 0.0 {
+        (-q.w, -q.imag())
+    } else {
+        (q.w, q.imag())
+    };
     let n = v.norm();
     if n < 1e-300 {
         return Vector3::zeros();

@@ -50,7 +50,14 @@ fn lambda(a: &Vector3<f64>, b: &Vector3<f64>, d: &Vector3<f64>) -> (f64, [RowVec
     let dn_db = (a * d.dot(a) - d * aa).transpose();
     let dd_da = (b * (2.0 * ab) - a * (2.0 * bb)).transpose();
     let dd_db = (a * (2.0 * ab) - b * (2.0 * aa)).transpose();
-    ((lam), [(dn_da - dd_da * lam) / den, (dn_db - dd_db * lam) / den, w.transpose() / den])
+    (
+        (lam),
+        [
+            (dn_da - dd_da * lam) / den,
+            (dn_db - dd_db * lam) / den,
+            w.transpose() / den,
+        ],
+    )
 }
 
 fn angle(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
@@ -65,37 +72,73 @@ fn views<C: CameraModel>(
     zcur: &[f64; 4],
     zprev: &[f64; 4],
 ) -> ([Vec3J; 4], [Vec3J; 4]) {
-    let mut rays: [Vec3J; 4] = std::array::from_fn(|_| Vec3J { v: Vector3::zeros(), dx: Jac3::zeros(), dz: SMatrix::zeros() });
-    let mut centres: [Vec3J; 4] = std::array::from_fn(|_| Vec3J { v: Vector3::zeros(), dx: Jac3::zeros(), dz: SMatrix::zeros() });
+    let mut rays: [Vec3J; 4] = std::array::from_fn(|_| Vec3J {
+        v: Vector3::zeros(),
+        dx: Jac3::zeros(),
+        dz: SMatrix::zeros(),
+    });
+    let mut centres: [Vec3J; 4] = std::array::from_fn(|_| Vec3J {
+        v: Vector3::zeros(),
+        dx: Jac3::zeros(),
+        dz: SMatrix::zeros(),
+    });
     for v in 0..4 {
-        let (pose, pc, z, zc) = if v < 2 { (prev, P_PREV, zprev, 4) } else { (cur, P_CUR, zcur, 0) };
+        let (pose, pc, z, zc) = if v < 2 {
+            (prev, P_PREV, zprev, 4)
+        } else {
+            (cur, P_CUR, zcur, 0)
+        };
         let right = v % 2 == 1;
         let cam = if right { &cal.right } else { &cal.left };
         let zi = zc + if right { 2 } else { 0 };
-        let un = cam.unproject(&Vector2::new(z[if right { 2 } else { 0 }], z[if right { 3 } else { 1 }]));
-        let c_cam: Matrix3<f64> = if right { pose.rot * cal.rot_rl } else { pose.rot };
+        let un = cam.unproject(&Vector2::new(
+            z[if right { 2 } else { 0 }],
+            z[if right { 3 } else { 1 }],
+        ));
+        let c_cam: Matrix3<f64> = if right {
+            pose.rot * cal.rot_rl
+        } else {
+            pose.rot
+        };
         let ray = &mut rays[v];
         ray.v = c_cam * un.ray;
-        ray.dx.fixed_view_mut::<3, 3>(0, pc).copy_from(&(-pose.rot * skew(&(pose.rot.transpose() * ray.v))));
+        ray.dx
+            .fixed_view_mut::<3, 3>(0, pc)
+            .copy_from(&(-pose.rot * skew(&(pose.rot.transpose() * ray.v))));
         let pcol = CAL + if right { NI } else { 0 };
-        ray.dx.fixed_view_mut::<3, NI>(0, pcol).copy_from(&(c_cam * un.d_param));
-        ray.dz.fixed_view_mut::<3, 2>(0, zi).copy_from(&(c_cam * un.d_pixel));
+        ray.dx
+            .fixed_view_mut::<3, NI>(0, pcol)
+            .copy_from(&(c_cam * un.d_param));
+        ray.dz
+            .fixed_view_mut::<3, 2>(0, zi)
+            .copy_from(&(c_cam * un.d_pixel));
         let o = &mut centres[v];
         o.v = pose.pos;
-        o.dx.fixed_view_mut::<3, 3>(0, pc + 3).copy_from(&Matrix3::identity());
+        o.dx.fixed_view_mut::<3, 3>(0, pc + 3)
+            .copy_from(&Matrix3::identity());
         if right {
-            ray.dx.fixed_view_mut::<3, 3>(0, CAL + 2 * NI + 2).copy_from(&(-c_cam * skew(&un.ray)));
+            ray.dx
+                .fixed_view_mut::<3, 3>(0, CAL + 2 * NI + 2)
+                .copy_from(&(-c_cam * skew(&un.ray)));
             o.v += pose.rot * cal.baseline;
-            o.dx.fixed_view_mut::<3, 3>(0, pc).copy_from(&(-pose.rot * skew(&cal.baseline)));
-            o.dx.fixed_view_mut::<3, 1>(0, CAL + 2 * NI).copy_from(&pose.rot.column(1));
-            o.dx.fixed_view_mut::<3, 1>(0, CAL + 2 * NI + 1).copy_from(&pose.rot.column(2));
+            o.dx.fixed_view_mut::<3, 3>(0, pc)
+                .copy_from(&(-pose.rot * skew(&cal.baseline)));
+            o.dx.fixed_view_mut::<3, 1>(0, CAL + 2 * NI)
+                .copy_from(&pose.rot.column(1));
+            o.dx.fixed_view_mut::<3, 1>(0, CAL + 2 * NI + 1)
+                .copy_from(&pose.rot.column(2));
         }
     }
     (rays, centres)
 }
 
 /// λ_b(a) with O_a − O_b, as value and 1×(LOCAL) / 1×8 gradients.
-fn lambda_j(rays: &[Vec3J; 4], cen: &[Vec3J; 4], a: usize, b: usize) -> (f64, SMatrix<f64, 1, LOCAL>, SMatrix<f64, 1, 8>) {
+fn lambda_j(
+    rays: &[Vec3J; 4],
+    cen: &[Vec3J; 4],
+    a: usize,
+    b: usize,
+) -> (f64, SMatrix<f64, 1, LOCAL>, SMatrix<f64, 1, 8>) {
     let d = cen[a].v - cen[b].v;
     let (lam, g) = lambda(&rays[a].v, &rays[b].v, &d);
     let dx = g[0] * rays[a].dx + g[1] * rays[b].dx + g[2] * (cen[a].dx - cen[b].dx);
@@ -120,9 +163,15 @@ pub fn sre_rows<C: CameraModel>(
     let (rays, cen) = views(cal, prev, cur, zcur, zprev);
     // SRE-1 (b = L_k: a = R_k, c = L_k−1), SRE-2 (b = R_k−1: a = L_k−1, c = R_k)
     let triples = [(RC, LC, LP), (LP, RP, RC)];
-    let (mut h, mut j, mut bm) = (Vector2::zeros(), SMatrix::<f64, 2, LOCAL>::zeros(), SMatrix::<f64, 2, 8>::zeros());
+    let (mut h, mut j, mut bm) = (
+        Vector2::zeros(),
+        SMatrix::<f64, 2, LOCAL>::zeros(),
+        SMatrix::<f64, 2, 8>::zeros(),
+    );
     for (i, &(a, b, c)) in triples.iter().enumerate() {
-        if angle(&rays[a].v, &rays[b].v) < geo.min_parallax || angle(&rays[c].v, &rays[b].v) < geo.min_parallax {
+        if angle(&rays[a].v, &rays[b].v) < geo.min_parallax
+            || angle(&rays[c].v, &rays[b].v) < geo.min_parallax
+        {
             return Err(Reject::Parallax);
         }
         let (la, ja, za) = lambda_j(&rays, &cen, a, b);
@@ -141,11 +190,18 @@ pub fn sre_rows<C: CameraModel>(
     let chol = Cholesky::new(s).ok_or(Reject::Triangulation)?;
     let l_inv = chol.l().try_inverse().ok_or(Reject::Triangulation)?;
     let mut rows = SMatrix::<f64, 2, { LOCAL + 1 }>::zeros();
-    rows.fixed_view_mut::<2, LOCAL>(0, 0).copy_from(&(l_inv * j));
+    rows.fixed_view_mut::<2, LOCAL>(0, 0)
+        .copy_from(&(l_inv * j));
     rows.set_column(LOCAL, &(-(l_inv * h)));
     let chi2 = (l_inv * h).norm_squared();
     if !chi2.is_finite() {
         return Err(Reject::Triangulation);
     }
-    Ok(SreRows { rows, chi2, h, j, b: bm })
+    Ok(SreRows {
+        rows,
+        chi2,
+        h,
+        j,
+        b: bm,
+    })
 }

@@ -35,7 +35,12 @@ impl Srif {
 
     /// Merge rows `0..m` of `block` (cost ‖A·δ − b‖², b in column N). Columns before
     /// `first_col` must be zero in those rows. The block is destroyed.
-    pub fn merge<const M: usize>(&mut self, block: &mut SMatrix<f64, M, NA>, m: usize, first_col: usize) {
+    pub fn merge<const M: usize>(
+        &mut self,
+        block: &mut SMatrix<f64, M, NA>,
+        m: usize,
+        first_col: usize,
+    ) {
         // Column-major storage: a block column is contiguous over its rows, so the inner
         // loops below run over contiguous memory.
         let r = self.r.as_mut_slice();
@@ -56,7 +61,8 @@ impl Srif {
             for l in 0..NA - j - 1 {
                 let col = &mut tail[l * M..l * M + m];
                 let rl = &mut r[(j + 1 + l) * N + j];
-                let s = beta * (v0 * *rl + bj.iter().zip(col.iter()).map(|(x, y)| x * y).sum::<f64>());
+                let s =
+                    beta * (v0 * *rl + bj.iter().zip(col.iter()).map(|(x, y)| x * y).sum::<f64>());
                 if s == 0.0 {
                     continue;
                 }
@@ -143,8 +149,13 @@ impl Srif {
 
     /// Marginal covariance of the calibration block: (R_cc^T R_cc)^-1 from the trailing block.
     pub fn calib_covariance(&self) -> SMatrix<f64, CALIB_DIM, CALIB_DIM> {
-        let rcc: SMatrix<f64, CALIB_DIM, CALIB_DIM> = self.r.fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB).into();
-        let inv = rcc.try_inverse().unwrap_or_else(|| SMatrix::from_element(f64::NAN));
+        let rcc: SMatrix<f64, CALIB_DIM, CALIB_DIM> = self
+            .r
+            .fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB)
+            .into();
+        let inv = rcc
+            .try_inverse()
+            .unwrap_or_else(|| SMatrix::from_element(f64::NAN));
         inv * inv.transpose()
     }
 
@@ -212,7 +223,10 @@ mod tests {
         let cc = f.calib_covariance();
         let bc = f.block_covariance(6);
         for i in 0..CALIB_DIM {
-            assert!((cc[(i, i)] - cov[(CALIB + i, CALIB + i)]).abs() < 1e-9 * cov[(CALIB + i, CALIB + i)]);
+            assert!(
+                (cc[(i, i)] - cov[(CALIB + i, CALIB + i)]).abs()
+                    < 1e-9 * cov[(CALIB + i, CALIB + i)]
+            );
         }
         for i in 0..POSE_DIM {
             assert!((bc[(i, i)] - cov[(6 + i, 6 + i)]).abs() < 1e-9 * cov[(6 + i, 6 + i)]);

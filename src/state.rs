@@ -3,7 +3,7 @@
 
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, Intrinsics, NI};
-use crate::layout::{pose, BASELINE, LEFT, RIGHT, ROT_RL, WINDOW};
+use crate::layout::{BASELINE, LEFT, RIGHT, ROT_RL, WINDOW, pose};
 use crate::pose::Pose;
 use crate::so3;
 use crate::srif::StateVec;
@@ -26,7 +26,10 @@ pub struct State<C: CameraModel> {
 
 impl<C: CameraModel> State<C> {
     pub fn new(cal: StereoCalibration<C>) -> Self {
-        State { cal, slots: heapless::Vec::new() }
+        State {
+            cal,
+            slots: heapless::Vec::new(),
+        }
     }
 
     pub fn slot_of(&self, epoch: u32) -> Option<usize> {
@@ -42,14 +45,16 @@ impl<C: CameraModel> State<C> {
                 continue;
             }
             let c = pose(i);
-            s.pose.rot = so3::orthonormalize(&(s.pose.rot * so3::exp(&d.fixed_rows::<3>(c).into())));
+            s.pose.rot =
+                so3::orthonormalize(&(s.pose.rot * so3::exp(&d.fixed_rows::<3>(c).into())));
             s.pose.pos += d.fixed_rows::<3>(c + 3);
         }
         self.cal.left.retract(&d.fixed_rows::<NI>(LEFT).into());
         self.cal.right.retract(&d.fixed_rows::<NI>(RIGHT).into());
         self.cal.baseline.y += d[BASELINE];
         self.cal.baseline.z += d[BASELINE + 1];
-        self.cal.rot_rl = so3::orthonormalize(&(self.cal.rot_rl * so3::exp(&d.fixed_rows::<3>(ROT_RL).into())));
+        self.cal.rot_rl =
+            so3::orthonormalize(&(self.cal.rot_rl * so3::exp(&d.fixed_rows::<3>(ROT_RL).into())));
     }
 
     /// self ⊟ other (same slots).
@@ -57,8 +62,10 @@ impl<C: CameraModel> State<C> {
         let mut d = StateVec::zeros();
         for (i, (a, b)) in self.slots.iter().zip(other.slots.iter()).enumerate() {
             let c = pose(i);
-            d.fixed_rows_mut::<3>(c).copy_from(&so3::log(&(b.pose.rot.transpose() * a.pose.rot)));
-            d.fixed_rows_mut::<3>(c + 3).copy_from(&(a.pose.pos - b.pose.pos));
+            d.fixed_rows_mut::<3>(c)
+                .copy_from(&so3::log(&(b.pose.rot.transpose() * a.pose.rot)));
+            d.fixed_rows_mut::<3>(c + 3)
+                .copy_from(&(a.pose.pos - b.pose.pos));
         }
         let dl: Intrinsics = self.cal.left.params() - other.cal.left.params();
         let dr: Intrinsics = self.cal.right.params() - other.cal.right.params();

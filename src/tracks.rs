@@ -120,7 +120,12 @@ impl Tracks {
                     let mut obs = [[0.0; 4]; WINDOW];
                     obs[0] = row.prev;
                     obs[1] = row.cur;
-                    Track { id: row.track, first_epoch: epoch - 1, len: 2, obs }
+                    Track {
+                        id: row.track,
+                        first_epoch: epoch - 1,
+                        len: 2,
+                        obs,
+                    }
                 }
             };
             if track.len == WINDOW {
@@ -137,7 +142,8 @@ impl Tracks {
         }
         // newest first: consecutive tracks then share their first state column, and a
         // batch of them triangularises from there rather than from the oldest pose
-        self.finished.sort_unstable_by_key(|t| core::cmp::Reverse(t.first_epoch));
+        self.finished
+            .sort_unstable_by_key(|t| core::cmp::Reverse(t.first_epoch));
         core::mem::swap(&mut self.alive, &mut self.next);
         core::mem::swap(&mut self.retired, &mut self.retired_next);
         counts
@@ -154,7 +160,9 @@ pub fn select(rows: &[Row], out: &mut heapless::Vec<(u32, u32), MAX_ROWS>) -> us
         return 0;
     }
     let mut per_cell = [0u32; 64];
-    let (umax, vmax) = rows.iter().fold((1.0f64, 1.0f64), |(u, v), r| (u.max(r.cur[0]), v.max(r.cur[1])));
+    let (umax, vmax) = rows.iter().fold((1.0f64, 1.0f64), |(u, v), r| {
+        (u.max(r.cur[0]), v.max(r.cur[1]))
+    });
     // a fixed-size rank histogram keeps this allocation-free: rank r of cell c
     let mut kept = 0;
     for pass in 0.. {
@@ -182,7 +190,12 @@ mod tests {
     use super::*;
 
     fn row(epoch: u32, prev: f64, cur: f64, id: Option<u64>) -> Row {
-        Row { epoch, cur: [cur; 4], prev: [prev; 4], track: id }
+        Row {
+            epoch,
+            cur: [cur; 4],
+            prev: [prev; 4],
+            track: id,
+        }
     }
 
     #[test]
@@ -220,7 +233,11 @@ mod tests {
         let mut t = Tracks::default();
         t.advance(1, &[row(1, 1.0, 2.0, Some(1))]);
         t.advance(2, &[row(2, 2.0, 3.0, Some(2))]);
-        assert_eq!(t.finished().len(), 1, "different id: a new track, the old one ends");
+        assert_eq!(
+            t.finished().len(),
+            1,
+            "different id: a new track, the old one ends"
+        );
     }
 
     #[test]
@@ -229,7 +246,12 @@ mod tests {
         for i in 0..3000 {
             rows.push(row(1, 0.0, (i % 50) as f64, None)); // a dense corner
         }
-        rows.push(Row { epoch: 1, cur: [600.0, 400.0, 0.0, 0.0], prev: [0.0; 4], track: None });
+        rows.push(Row {
+            epoch: 1,
+            cur: [600.0, 400.0, 0.0, 0.0],
+            prev: [0.0; 4],
+            track: None,
+        });
         let mut out = heapless::Vec::new();
         assert_eq!(select(&rows, &mut out), rows.len() - MAX_ROWS);
         assert!(out.iter().any(|&(_, i)| i as usize == rows.len() - 1));

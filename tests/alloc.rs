@@ -8,8 +8,8 @@
 
 use srecal::dataset::Dataset;
 use srecal::estimator::{Estimator, Mode};
-use srecal::offline::{config, nominal_calibration, PriorSigmas};
-use srecal::sim::{simulate, SimOptions};
+use srecal::offline::{PriorSigmas, config, nominal_calibration};
+use srecal::sim::{SimOptions, simulate};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::hint::black_box;
@@ -40,7 +40,10 @@ fn counted(bytes: usize) {
     if n == 1 && TRACE.with(Cell::get) {
         // the backtrace and its printing allocate: not counted, not traced again
         ON.with(|c| c.set(false));
-        eprintln!("first allocation in the counted window ({bytes} bytes):\n{}", std::backtrace::Backtrace::force_capture());
+        eprintln!(
+            "first allocation in the counted window ({bytes} bytes):\n{}",
+            std::backtrace::Backtrace::force_capture()
+        );
         ON.with(|c| c.set(true));
     }
 }
@@ -85,7 +88,14 @@ fn count<R>(trace: bool, f: impl FnOnce() -> R) -> (R, Counts) {
     ON.with(|c| c.set(true));
     let r = f();
     ON.with(|c| c.set(false));
-    (r, Counts { allocs: ALLOCS.with(Cell::get), bytes: BYTES.with(Cell::get), frees: FREES.with(Cell::get) })
+    (
+        r,
+        Counts {
+            allocs: ALLOCS.with(Cell::get),
+            bytes: BYTES.with(Cell::get),
+            frees: FREES.with(Cell::get),
+        },
+    )
 }
 
 const WARMUP: usize = 20;
@@ -99,20 +109,34 @@ const COUNTED: usize = if cfg!(debug_assertions) { 100 } else { 120 };
 
 fn dataset() -> &'static Dataset {
     static D: OnceLock<Dataset> = OnceLock::new();
-    D.get_or_init(|| simulate(&SimOptions { epochs: WARMUP + COUNTED, points_per_epoch: POINTS, ..SimOptions::paper(7) }))
+    D.get_or_init(|| {
+        simulate(&SimOptions {
+            epochs: WARMUP + COUNTED,
+            points_per_epoch: POINTS,
+            ..SimOptions::paper(7)
+        })
+    })
 }
 
 /// The estimator keeps its track buffers inline (megabytes): run on a big stack so that
 /// debug builds, which copy it around, do not overflow the default test-thread stack.
 fn on_big_stack<R: Send + 'static>(f: impl FnOnce() -> R + Send + 'static) -> R {
-    std::thread::Builder::new().stack_size(256 << 20).spawn(f).expect("spawn").join().expect("test thread")
+    std::thread::Builder::new()
+        .stack_size(256 << 20)
+        .spawn(f)
+        .expect("spawn")
+        .join()
+        .expect("test thread")
 }
 
 fn steady_state(mode: Mode) {
     let (counted_epochs, c, accepted) = on_big_stack(move || {
         let ds = dataset();
         assert!(ds.epochs.len() >= WARMUP + 100);
-        let mut est = Estimator::new(nominal_calibration(ds), config(ds, mode, &PriorSigmas::default()));
+        let mut est = Estimator::new(
+            nominal_calibration(ds),
+            config(ds, mode, &PriorSigmas::default()),
+        );
         for e in &ds.epochs[..WARMUP] {
             black_box(est.process(e.index, ds.rows_of(e.index)));
         }
@@ -128,13 +152,20 @@ fn steady_state(mode: Mode) {
         (steady.len(), c, accepted)
     });
     assert!(counted_epochs >= 100);
-    assert!(accepted > 0, "{mode:?}: nothing accepted, the test would be vacuous");
+    assert!(
+        accepted > 0,
+        "{mode:?}: nothing accepted, the test would be vacuous"
+    );
     assert_eq!(
         c.allocs, 0,
         "{mode:?}: {} allocations ({} bytes, {} frees) over {counted_epochs} steady-state epochs; backtrace of the first on stderr",
         c.allocs, c.bytes, c.frees
     );
-    assert_eq!(c.frees, 0, "{mode:?}: {} deallocations in the steady state", c.frees);
+    assert_eq!(
+        c.frees, 0,
+        "{mode:?}: {} deallocations in the steady state",
+        c.frees
+    );
 }
 
 #[test]
@@ -150,7 +181,9 @@ fn paper_mode_steady_state_does_not_allocate() {
 /// The counter is live: one `Vec` allocation in a window is seen.
 #[test]
 fn counter_counts() {
-    let (v, c) = count(false, || black_box(Vec::<u64>::with_capacity(black_box(16))));
+    let (v, c) = count(false, || {
+        black_box(Vec::<u64>::with_capacity(black_box(16)))
+    });
     drop(v);
     assert!(c.allocs >= 1, "counter saw {c:?}");
     assert!(c.bytes >= 16 * 8);

@@ -9,7 +9,8 @@ use std::path::PathBuf;
 
 /// A fresh, empty folder per test (tests run in parallel).
 fn fresh_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("srecal-test-dataset-{}-{name}", std::process::id()));
+    let dir =
+        std::env::temp_dir().join(format!("srecal-test-dataset-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -26,7 +27,11 @@ const TRACKS: &str = "epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev\n\
 /// A folder holding the valid base files with some replaced (`Some`) or removed (`None`).
 fn folder(name: &str, changes: &[(&str, Option<&str>)]) -> PathBuf {
     let dir = fresh_dir(name);
-    for (file, text) in [("dataset.toml", TOML), ("epochs.csv", EPOCHS), ("tracks.csv", TRACKS)] {
+    for (file, text) in [
+        ("dataset.toml", TOML),
+        ("epochs.csv", EPOCHS),
+        ("tracks.csv", TRACKS),
+    ] {
         std::fs::write(dir.join(file), text).unwrap();
     }
     for (file, text) in changes {
@@ -62,8 +67,19 @@ fn assert_contains(message: &str, parts: &[&str]) {
 }
 
 fn document(system: bool) -> Document {
-    let truth = paper_truth(Nominal { f0: 686.2, cx0: 319.5, cy0: 239.5 });
-    let sigma = RadialParams { f: 0.4, cx: 0.1, cy: 0.1, k1: 3e-9, k2: 5e-14, k3: 2e-19 };
+    let truth = paper_truth(Nominal {
+        f0: 686.2,
+        cx0: 319.5,
+        cy0: 239.5,
+    });
+    let sigma = RadialParams {
+        f: 0.4,
+        cx: 0.1,
+        cy: 0.1,
+        k1: 3e-9,
+        k2: 5e-14,
+        k3: 2e-19,
+    };
     Document {
         schema: SCHEMA.to_string(),
         t: 123.4,
@@ -73,15 +89,27 @@ fn document(system: bool) -> Document {
         stereo: StereoDoc {
             baseline_m: truth.baseline.into(),
             rotation_right_to_left: RotationDoc::from_matrix(&truth.rot_rl),
-            sigma: StereoSigma { baseline_m: [0.0, 0.001, 0.001], rotvec_deg: [0.005, 0.005, 0.002] },
+            sigma: StereoSigma {
+                baseline_m: [0.0, 0.001, 0.001],
+                rotvec_deg: [0.005, 0.005, 0.002],
+            },
         },
         system: system.then(|| SystemDoc {
             lever_arm_m: [-0.06, 0.325, -0.05],
             scale: 0.983,
-            rotation_camera_to_body: RotationDoc::from_matrix(&so3::from_rotvec_deg([90.0, 0.4, 89.0])),
-            sigma: SystemSigma { lever_arm_m: [0.01; 3], scale: 0.001, rotvec_deg: [0.02; 3] },
+            rotation_camera_to_body: RotationDoc::from_matrix(&so3::from_rotvec_deg([
+                90.0, 0.4, 89.0,
+            ])),
+            sigma: SystemSigma {
+                lever_arm_m: [0.01; 3],
+                scale: 0.001,
+                rotvec_deg: [0.02; 3],
+            },
         }),
-        health: HealthDoc { state: HealthState::DriftSuspected, flags: vec!["LOW_EXCITATION".into()] },
+        health: HealthDoc {
+            state: HealthState::DriftSuspected,
+            flags: vec!["LOW_EXCITATION".into()],
+        },
     }
 }
 
@@ -96,8 +124,16 @@ fn dataset() -> Dataset {
         info: DatasetInfo {
             width: 640,
             height: 480,
-            left: Nominal { f0: 686.2, cx0: 319.5, cy0: 239.5 },
-            right: Nominal { f0: 690.1, cx0: 321.25, cy0: 238.0 },
+            left: Nominal {
+                f0: 686.2,
+                cx0: 319.5,
+                cy0: 239.5,
+            },
+            right: Nominal {
+                f0: 690.1,
+                cx0: 321.25,
+                cy0: 238.0,
+            },
             pixel_sigma: 0.3,
             baseline_nominal_m: [0.65, 0.001, -1e-17],
             system: Some(SystemNominal {
@@ -108,8 +144,17 @@ fn dataset() -> Dataset {
             }),
             description: "a \"quoted\"\nline, ünïcode".into(),
         },
-        epochs: (0..4).map(|i| Epoch { index: i, t: 1e9 + i as f64 / 3.0 }).collect(),
-        rows: vec![row(1, 10.5, Some(7)), row(1, 300.25, Some(8)), row(3, 1.0 / 3.0, Some(u64::MAX))],
+        epochs: (0..4)
+            .map(|i| Epoch {
+                index: i,
+                t: 1e9 + i as f64 / 3.0,
+            })
+            .collect(),
+        rows: vec![
+            row(1, 10.5, Some(7)),
+            row(1, 300.25, Some(8)),
+            row(3, 1.0 / 3.0, Some(u64::MAX)),
+        ],
         gpsins: (0..3)
             .map(|i| GpsIns {
                 t: 1e9 - 0.5 + i as f64 * 0.01,
@@ -138,9 +183,17 @@ fn write_then_read_is_exact() {
     assert_eq!(back, d);
     assert_eq!(back.rows_of(1).len(), 2);
     assert_eq!(back.rows_of(3)[0].track, Some(u64::MAX));
-    assert!(back.rows_of(2).is_empty() && back.rows_of(0).is_empty() && back.rows_of(99).is_empty());
-    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert!(names.iter().all(|n| !n.to_string_lossy().ends_with(".tmp")), "{names:?}");
+    assert!(
+        back.rows_of(2).is_empty() && back.rows_of(0).is_empty() && back.rows_of(99).is_empty()
+    );
+    let names: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.to_string_lossy().ends_with(".tmp")),
+        "{names:?}"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -157,7 +210,10 @@ fn optional_parts_round_trip_and_stale_files_are_removed() {
     d.write(&dir).unwrap();
     assert!(!dir.join("gpsins.csv").exists() && !dir.join("truth.json").exists());
     let tracks = std::fs::read_to_string(dir.join("tracks.csv")).unwrap();
-    assert!(tracks.starts_with("epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev\n"), "{tracks}");
+    assert!(
+        tracks.starts_with("epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev\n"),
+        "{tracks}"
+    );
     for r in &mut d.rows {
         r.track = None;
     }
@@ -181,8 +237,22 @@ fn toml_variants() {
         [stereo]\nbaseline_nominal_m = [0.65, 0.01, 0]\nunknown_key = \"x\"\n\
         [prior]\nanything = [1, 2]\n";
     let d = read("toml-variants", &[("dataset.toml", Some(toml))]);
-    assert_eq!(d.info.left, Nominal { f0: 686.0, cx0: 300.0, cy0: 239.0 });
-    assert_eq!(d.info.right, Nominal { f0: 700.5, cx0: 319.5, cy0: 239.0 });
+    assert_eq!(
+        d.info.left,
+        Nominal {
+            f0: 686.0,
+            cx0: 300.0,
+            cy0: 239.0
+        }
+    );
+    assert_eq!(
+        d.info.right,
+        Nominal {
+            f0: 700.5,
+            cx0: 319.5,
+            cy0: 239.0
+        }
+    );
     assert_eq!(d.info.baseline_nominal_m, [0.65, 0.01, 0.0]);
     assert_eq!(d.info.system, None);
     assert_eq!(d.info.description, "");
@@ -195,12 +265,30 @@ fn toml_variants() {
 #[test]
 fn csv_tolerates_whitespace_crlf_blank_lines_and_header_only() {
     let epochs = "\r\n epoch , t \r\n0, 0.0\r\n\r\n1 ,0.1\r\n  \r\n2,0.2";
-    let tracks = "epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev,track\r\n2, 1,2,3,4,5,6,7,8 , 5\r\n\r\n";
-    let d = read("crlf", &[("epochs.csv", Some(epochs)), ("tracks.csv", Some(tracks))]);
+    let tracks =
+        "epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev,track\r\n2, 1,2,3,4,5,6,7,8 , 5\r\n\r\n";
+    let d = read(
+        "crlf",
+        &[("epochs.csv", Some(epochs)), ("tracks.csv", Some(tracks))],
+    );
     assert_eq!(d.epochs.len(), 3);
-    assert_eq!(d.rows, vec![Row { epoch: 2, cur: [1.0, 2.0, 3.0, 4.0], prev: [5.0, 6.0, 7.0, 8.0], track: Some(5) }]);
+    assert_eq!(
+        d.rows,
+        vec![Row {
+            epoch: 2,
+            cur: [1.0, 2.0, 3.0, 4.0],
+            prev: [5.0, 6.0, 7.0, 8.0],
+            track: Some(5)
+        }]
+    );
 
-    let d = read("header-only", &[("tracks.csv", Some("epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev\n"))]);
+    let d = read(
+        "header-only",
+        &[(
+            "tracks.csv",
+            Some("epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev\n"),
+        )],
+    );
     assert!(d.rows.is_empty());
     assert_eq!(d.skipped, Skipped::default());
     assert!(d.gpsins.is_empty() && d.truth.is_none());
@@ -218,9 +306,18 @@ fn unusable_rows_are_skipped_and_counted_and_the_rest_sorted() {
         7,1,1,1,1,1,1,1,1,6\n\
         2,3,3,3,3,3,3,3,3,7\n";
     let epochs = "epoch,t\n0,0\n1,1\n2,2\n5,5\n";
-    let d = read("skipped", &[("tracks.csv", Some(tracks)), ("epochs.csv", Some(epochs))]);
+    let d = read(
+        "skipped",
+        &[("tracks.csv", Some(tracks)), ("epochs.csv", Some(epochs))],
+    );
     // epoch 0 has no predecessor, 5 lacks epoch 4, 7 is unknown
-    assert_eq!(d.skipped, Skipped { nonfinite: 2, unknown_epoch: 3 });
+    assert_eq!(
+        d.skipped,
+        Skipped {
+            nonfinite: 2,
+            unknown_epoch: 3
+        }
+    );
     let order: Vec<_> = d.rows.iter().map(|r| (r.epoch, r.track)).collect();
     assert_eq!(order, vec![(1, None), (2, Some(1)), (2, Some(7))]);
 }
@@ -232,23 +329,59 @@ const GPS_HEADER: &str = "t,lat_deg,lon_deg,h_m,roll_deg,pitch_deg,heading_deg\n
 
 #[test]
 fn missing_and_empty_files() {
-    assert_contains(&error("no-toml", &[("dataset.toml", None)]), &["dataset.toml", "missing"]);
-    assert_contains(&error("no-epochs", &[("epochs.csv", None)]), &["epochs.csv", "missing"]);
-    assert_contains(&error("no-tracks", &[("tracks.csv", None)]), &["tracks.csv", "missing"]);
-    assert_contains(&error("zero-byte-tracks", &[("tracks.csv", Some(""))]), &["tracks.csv: empty file"]);
-    assert_contains(&error("blank-epochs", &[("epochs.csv", Some(" \n\r\n"))]), &["epochs.csv: empty file"]);
-    assert_contains(&error("zero-byte-gps", &[("gpsins.csv", Some(""))]), &["gpsins.csv: empty file"]);
+    assert_contains(
+        &error("no-toml", &[("dataset.toml", None)]),
+        &["dataset.toml", "missing"],
+    );
+    assert_contains(
+        &error("no-epochs", &[("epochs.csv", None)]),
+        &["epochs.csv", "missing"],
+    );
+    assert_contains(
+        &error("no-tracks", &[("tracks.csv", None)]),
+        &["tracks.csv", "missing"],
+    );
+    assert_contains(
+        &error("zero-byte-tracks", &[("tracks.csv", Some(""))]),
+        &["tracks.csv: empty file"],
+    );
+    assert_contains(
+        &error("blank-epochs", &[("epochs.csv", Some(" \n\r\n"))]),
+        &["epochs.csv: empty file"],
+    );
+    assert_contains(
+        &error("zero-byte-gps", &[("gpsins.csv", Some(""))]),
+        &["gpsins.csv: empty file"],
+    );
 }
 
 #[test]
 fn wrong_or_missing_headers() {
-    let m = error("tracks-header", &[("tracks.csv", Some("\nepoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev\n"))]);
+    let m = error(
+        "tracks-header",
+        &[(
+            "tracks.csv",
+            Some("\nepoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev\n"),
+        )],
+    );
     assert_contains(&m, &["tracks.csv line 2: expected the header", "track"]);
-    let m = error("epochs-no-header", &[("epochs.csv", Some("0,0.0\n1,0.1\n"))]);
-    assert_contains(&m, &["epochs.csv line 1: expected the header \"epoch,t\", found \"0,0.0\""]);
+    let m = error(
+        "epochs-no-header",
+        &[("epochs.csv", Some("0,0.0\n1,0.1\n"))],
+    );
+    assert_contains(
+        &m,
+        &["epochs.csv line 1: expected the header \"epoch,t\", found \"0,0.0\""],
+    );
     let m = error("gps-header", &[("gpsins.csv", Some("t,lat,lon,h\n"))]);
     assert_contains(&m, &["gpsins.csv line 1: expected the header"]);
-    let m = error("gps-partial-sd", &[("gpsins.csv", Some("t,lat_deg,lon_deg,h_m,roll_deg,pitch_deg,heading_deg,sd_n_m\n"))]);
+    let m = error(
+        "gps-partial-sd",
+        &[(
+            "gpsins.csv",
+            Some("t,lat_deg,lon_deg,h_m,roll_deg,pitch_deg,heading_deg,sd_n_m\n"),
+        )],
+    );
     assert_contains(&m, &["gpsins.csv line 1"]);
 }
 
@@ -256,7 +389,10 @@ fn wrong_or_missing_headers() {
 fn bad_fields_name_line_and_column() {
     let tracks = format!("{TRACKS_HEADER}1,1,1,1,1,1,1,1,1\n\n1,1,1,abc,1,1,1,1,1\n");
     let m = error("tracks-abc", &[("tracks.csv", Some(&tracks))]);
-    assert_eq!(m, "tracks.csv line 4, column 4 (ur): expected a number, found \"abc\"");
+    assert_eq!(
+        m,
+        "tracks.csv line 4, column 4 (ur): expected a number, found \"abc\""
+    );
 
     let tracks = format!("{TRACKS_HEADER}-1,1,1,1,1,1,1,1,1\n");
     let m = error("tracks-negative-epoch", &[("tracks.csv", Some(&tracks))]);
@@ -266,25 +402,46 @@ fn bad_fields_name_line_and_column() {
     let m = error("tracks-bad-id", &[("tracks.csv", Some(tracks))]);
     assert_contains(&m, &["tracks.csv line 2, column 10 (track)", "\"x7\""]);
 
-    let m = error("epochs-nan", &[("epochs.csv", Some("epoch,t\n0,0\n1,NaN\n"))]);
-    assert_contains(&m, &["epochs.csv line 3, column 2 (t): expected a finite number"]);
+    let m = error(
+        "epochs-nan",
+        &[("epochs.csv", Some("epoch,t\n0,0\n1,NaN\n"))],
+    );
+    assert_contains(
+        &m,
+        &["epochs.csv line 3, column 2 (t): expected a finite number"],
+    );
 
-    let m = error("epochs-order", &[("epochs.csv", Some("epoch,t\n0,0\n2,1\n2,2\n"))]);
-    assert_contains(&m, &["epochs.csv line 4, column 1 (epoch)", "strictly increasing"]);
+    let m = error(
+        "epochs-order",
+        &[("epochs.csv", Some("epoch,t\n0,0\n2,1\n2,2\n"))],
+    );
+    assert_contains(
+        &m,
+        &["epochs.csv line 4, column 1 (epoch)", "strictly increasing"],
+    );
 
     let gps = format!("{GPS_HEADER}0,52,13,40,0,0,0\n0.1,52,13,40,-inf,0,0\n");
     let m = error("gps-inf", &[("gpsins.csv", Some(&gps))]);
-    assert_contains(&m, &["gpsins.csv line 3, column 5 (roll_deg): expected a finite number"]);
+    assert_contains(
+        &m,
+        &["gpsins.csv line 3, column 5 (roll_deg): expected a finite number"],
+    );
 }
 
 #[test]
 fn wrong_field_counts() {
     let truncated = format!("{TRACKS_HEADER}1,1,1,1,1,1,1,1,1\n2,1,1,1,1,1");
     let m = error("truncated", &[("tracks.csv", Some(&truncated))]);
-    assert_contains(&m, &["tracks.csv line 3, column 7 (vl_prev): missing", "6 of 9"]);
+    assert_contains(
+        &m,
+        &["tracks.csv line 3, column 7 (vl_prev): missing", "6 of 9"],
+    );
 
     let long = format!("{TRACKS_HEADER}1,1,1,1,1,1,1,1,1,1\n");
-    assert_contains(&error("too-long", &[("tracks.csv", Some(&long))]), &["tracks.csv line 2: expected 9 fields, found 10"]);
+    assert_contains(
+        &error("too-long", &[("tracks.csv", Some(&long))]),
+        &["tracks.csv line 2: expected 9 fields, found 10"],
+    );
 
     let m = error("epochs-short", &[("epochs.csv", Some("epoch,t\n0,0\n1\n"))]);
     assert_contains(&m, &["epochs.csv line 3, column 2 (t): missing"]);
@@ -294,32 +451,82 @@ fn wrong_field_counts() {
 fn bad_toml_names_the_key_and_range() {
     let with = |from: &str, to: &str| TOML.replace(from, to);
     let cases = [
-        (with("f0 = 686.2", "f0 = -1"), "dataset.toml: [camera] f0: expected a finite number > 0, found -1"),
-        (with("pixel_sigma = 0.5", "pixel_sigma = 0"), "[camera] pixel_sigma: expected a finite number > 0"),
-        (with("pixel_sigma = 0.5", "pixel_sigma = nan"), "[camera] pixel_sigma: expected a finite number > 0"),
-        (with("pixel_sigma = 0.5", "pixel_sigma = inf"), "[camera] pixel_sigma: expected a finite number > 0"),
-        (with("width = 640", "width = 0"), "[camera] width: expected an integer in [1, 4294967295], found 0"),
-        (with("height = 480", "height = 480.5"), "[camera] height: expected an integer"),
+        (
+            with("f0 = 686.2", "f0 = -1"),
+            "dataset.toml: [camera] f0: expected a finite number > 0, found -1",
+        ),
+        (
+            with("pixel_sigma = 0.5", "pixel_sigma = 0"),
+            "[camera] pixel_sigma: expected a finite number > 0",
+        ),
+        (
+            with("pixel_sigma = 0.5", "pixel_sigma = nan"),
+            "[camera] pixel_sigma: expected a finite number > 0",
+        ),
+        (
+            with("pixel_sigma = 0.5", "pixel_sigma = inf"),
+            "[camera] pixel_sigma: expected a finite number > 0",
+        ),
+        (
+            with("width = 640", "width = 0"),
+            "[camera] width: expected an integer in [1, 4294967295], found 0",
+        ),
+        (
+            with("height = 480", "height = 480.5"),
+            "[camera] height: expected an integer",
+        ),
         (with("width = 640\n", ""), "[camera] width: missing"),
-        (with("cx0 = 319.5", "cx0 = \"centre\""), "[camera] cx0: expected a finite number"),
-        (with("baseline_nominal_m = 0.65", "baseline_nominal_m = [0.65, 0]"), "[stereo] baseline_nominal_m: expected an array of 3"),
-        (with("[stereo]\nbaseline_nominal_m = 0.65\n", ""), "dataset.toml: missing table [stereo]"),
-        (format!("{TOML}[left]\nf0 = 0\n"), "[left] f0: expected a finite number > 0, found 0"),
-        (format!("{TOML}[system]\nlever_arm_sigma_m = [0.1, -0.1, 0.1]\n"), "[system] lever_arm_sigma_m: expected an array of 3 finite numbers ≥ 0"),
-        (with("description = \"unit test\"", "description = 3"), "dataset.toml: description: expected a string"),
+        (
+            with("cx0 = 319.5", "cx0 = \"centre\""),
+            "[camera] cx0: expected a finite number",
+        ),
+        (
+            with(
+                "baseline_nominal_m = 0.65",
+                "baseline_nominal_m = [0.65, 0]",
+            ),
+            "[stereo] baseline_nominal_m: expected an array of 3",
+        ),
+        (
+            with("[stereo]\nbaseline_nominal_m = 0.65\n", ""),
+            "dataset.toml: missing table [stereo]",
+        ),
+        (
+            format!("{TOML}[left]\nf0 = 0\n"),
+            "[left] f0: expected a finite number > 0, found 0",
+        ),
+        (
+            format!("{TOML}[system]\nlever_arm_sigma_m = [0.1, -0.1, 0.1]\n"),
+            "[system] lever_arm_sigma_m: expected an array of 3 finite numbers ≥ 0",
+        ),
+        (
+            with("description = \"unit test\"", "description = 3"),
+            "dataset.toml: description: expected a string",
+        ),
         (with("f0 = 686.2", "f0 = = 686.2"), "dataset.toml line 5: "),
     ];
     for (i, (toml, expected)) in cases.iter().enumerate() {
-        assert_contains(&error(&format!("toml-{i}"), &[("dataset.toml", Some(toml))]), &[expected]);
+        assert_contains(
+            &error(&format!("toml-{i}"), &[("dataset.toml", Some(toml))]),
+            &[expected],
+        );
     }
 }
 
 #[test]
 fn bad_truth_is_an_error() {
-    let foreign = document(false).to_json().replace(SCHEMA, "other.calibration/2");
+    let foreign = document(false)
+        .to_json()
+        .replace(SCHEMA, "other.calibration/2");
     let m = error("truth-foreign", &[("truth.json", Some(&foreign))]);
     assert_contains(&m, &["truth.json", "other.calibration/2"]);
-    let m = error("truth-broken", &[("truth.json", Some("{\"schema\": \"srecal.calibration/1\",\n \"t\": }"))]);
+    let m = error(
+        "truth-broken",
+        &[(
+            "truth.json",
+            Some("{\"schema\": \"srecal.calibration/1\",\n \"t\": }"),
+        )],
+    );
     assert_contains(&m, &["truth.json", "line 2"]);
 }
 
@@ -334,12 +541,18 @@ fn document_round_trips() {
         assert_eq!(Document::from_json(&doc.to_json_pretty()).unwrap(), doc);
     }
     assert!(document(false).to_json().contains("\"system\":null"));
-    assert!(document(true).to_json().contains("\"state\":\"DRIFT_SUSPECTED\""));
+    assert!(
+        document(true)
+            .to_json()
+            .contains("\"state\":\"DRIFT_SUSPECTED\"")
+    );
 }
 
 #[test]
 fn foreign_or_missing_schema_is_rejected() {
-    let foreign = document(true).to_json().replace(SCHEMA, "srecal.calibration/2");
+    let foreign = document(true)
+        .to_json()
+        .replace(SCHEMA, "srecal.calibration/2");
     let m = Document::from_json(&foreign).unwrap_err().to_string();
     assert_contains(&m, &["srecal.calibration/2", SCHEMA]);
     // a foreign document is reported as such, not as a missing field
@@ -347,7 +560,10 @@ fn foreign_or_missing_schema_is_rejected() {
     assert!(matches!(m, DocumentError::Schema { .. }), "{m}");
     let m = Document::from_json("{\"t\": 1}").unwrap_err();
     assert!(matches!(m, DocumentError::Schema { found: None }), "{m}");
-    assert!(matches!(Document::from_json("[1, 2]").unwrap_err(), DocumentError::Json(_)));
+    assert!(matches!(
+        Document::from_json("[1, 2]").unwrap_err(),
+        DocumentError::Json(_)
+    ));
 }
 
 #[test]
@@ -368,7 +584,10 @@ fn documents_with_null_system_and_unknown_fields_parse() {
     let doc = Document::from_json(text).unwrap();
     assert_eq!(doc.system, None);
     assert_eq!(doc.health.state, HealthState::Converging);
-    assert_eq!(doc.stereo.rotation_right_to_left.to_matrix(), nalgebra::Matrix3::identity());
+    assert_eq!(
+        doc.stereo.rotation_right_to_left.to_matrix(),
+        nalgebra::Matrix3::identity()
+    );
     // an absent `system` reads as null too
     let without: String = text.replace("\"system\": null,", "");
     assert_eq!(Document::from_json(&without).unwrap(), doc);
@@ -376,7 +595,11 @@ fn documents_with_null_system_and_unknown_fields_parse() {
 
 #[test]
 fn document_to_calibration_values() {
-    let nominal = Nominal { f0: 686.2, cx0: 319.5, cy0: 239.5 };
+    let nominal = Nominal {
+        f0: 686.2,
+        cx0: 319.5,
+        cy0: 239.5,
+    };
     let truth = paper_truth(nominal);
     let doc = document(true);
     let cal = doc.stereo_calibration(nominal, nominal);
@@ -394,7 +617,16 @@ fn document_to_calibration_values() {
 
 #[test]
 fn document_numbers_are_read_exactly() {
-    let awkward = [0.9999881009056377, 1.0 / 3.0, 2.0 / 3.0 * 1e-19, 1e300, 5e-324, f64::MAX, -f64::MIN_POSITIVE, 0.1 + 0.2];
+    let awkward = [
+        0.9999881009056377,
+        1.0 / 3.0,
+        2.0 / 3.0 * 1e-19,
+        1e300,
+        5e-324,
+        f64::MAX,
+        -f64::MIN_POSITIVE,
+        0.1 + 0.2,
+    ];
     let mut doc = document(true);
     doc.t = 1e9 + 1.0 / 3.0;
     doc.epoch = u64::MAX;
@@ -405,7 +637,12 @@ fn document_numbers_are_read_exactly() {
     doc.right.sigma.k3 = awkward[4];
     doc.stereo.baseline_m = [awkward[5], awkward[6], awkward[7]];
     // strings that look like numbers, with escaped quotes and backslashes
-    doc.health.flags = vec!["X\"1.5\\".into(), "\\".into(), "ünï-3e4 \"\"".into(), "".into()];
+    doc.health.flags = vec![
+        "X\"1.5\\".into(),
+        "\\".into(),
+        "ünï-3e4 \"\"".into(),
+        "".into(),
+    ];
     for text in [doc.to_json(), doc.to_json_pretty()] {
         assert_eq!(Document::from_json(&text).unwrap(), doc, "{text}");
     }

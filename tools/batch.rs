@@ -5,17 +5,20 @@
 //!
 //!     cargo run --release --example batch -- [seed]
 
-use srecal::batch::{collect_tracks, Batch};
+use srecal::batch::{Batch, collect_tracks};
 use srecal::estimator::Mode;
-use srecal::layout::{CALIB, CALIB_NAMES, CALIB_DIM};
+use srecal::layout::{CALIB, CALIB_DIM, CALIB_NAMES};
 use srecal::metrics::map_error;
-use srecal::offline::{calibrate, config, nominal_calibration, PriorSigmas};
+use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
 use srecal::pose::Pose;
-use srecal::sim::{simulate_with_truth, SimOptions};
+use srecal::sim::{SimOptions, simulate_with_truth};
 use srecal::state::State;
 
 fn main() {
-    let seed = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let seed = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
     let (ds, truth) = simulate_with_truth(&SimOptions::paper(seed));
     let prior = PriorSigmas::default();
     let cfg = config(&ds, Mode::Full, &prior);
@@ -23,10 +26,35 @@ fn main() {
     let est = out.estimator;
     let fcov = est.calib_covariance();
     let tracks = collect_tracks(&ds);
-    let true_poses: Vec<Pose> = truth.cameras.iter().map(|p| Pose { rot: p.rot, pos: p.pos }).collect();
+    let true_poses: Vec<Pose> = truth
+        .cameras
+        .iter()
+        .map(|p| Pose {
+            rot: p.rot,
+            pos: p.pos,
+        })
+        .collect();
     let nominal = nominal_calibration(&ds);
-    let bound = Batch::solve(truth.stereo.clone(), true_poses.clone(), &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 0, false);
-    let batch = Batch::solve(est.calibration().clone(), true_poses, &tracks, ds.info.pixel_sigma, &cfg.prior_sigma, &nominal, 10, false);
+    let bound = Batch::solve(
+        truth.stereo.clone(),
+        true_poses.clone(),
+        &tracks,
+        ds.info.pixel_sigma,
+        &cfg.prior_sigma,
+        &nominal,
+        0,
+        false,
+    );
+    let batch = Batch::solve(
+        est.calibration().clone(),
+        true_poses,
+        &tracks,
+        ds.info.pixel_sigma,
+        &cfg.prior_sigma,
+        &nominal,
+        10,
+        false,
+    );
     let (sb, s0) = (batch.calib_sigma(), bound.calib_sigma());
     let diff = {
         let mut a = State::new(est.calibration().clone());
@@ -35,13 +63,29 @@ fn main() {
         b.slots.clear();
         a.minus(&b)
     };
-    println!("seed {seed}: {} tracks, batch used {} (chi2/track-dof at solution {:.3})", tracks.len(), batch.used, batch.chi2 / (batch.used as f64 * 13.0));
-    println!("{:<8} {:>11} {:>11} {:>7} {:>11} {:>14}", "param", "filter sd", "batch sd", "ratio", "BA bound", "filter-batch/sd");
+    println!(
+        "seed {seed}: {} tracks, batch used {} (chi2/track-dof at solution {:.3})",
+        tracks.len(),
+        batch.used,
+        batch.chi2 / (batch.used as f64 * 13.0)
+    );
+    println!(
+        "{:<8} {:>11} {:>11} {:>7} {:>11} {:>14}",
+        "param", "filter sd", "batch sd", "ratio", "BA bound", "filter-batch/sd"
+    );
     let mut worst: f64 = 0.0;
     for i in 0..CALIB_DIM {
         let f = fcov[(i, i)].sqrt();
         worst = worst.max(f / sb[i]);
-        println!("{:<8} {:>11.3e} {:>11.3e} {:>7.3} {:>11.3e} {:>14.2}", CALIB_NAMES[i], f, sb[i], f / sb[i], s0[i], diff[CALIB + i] / sb[i]);
+        println!(
+            "{:<8} {:>11.3e} {:>11.3e} {:>7.3} {:>11.3e} {:>14.2}",
+            CALIB_NAMES[i],
+            f,
+            sb[i],
+            f / sb[i],
+            s0[i],
+            diff[CALIB + i] / sb[i]
+        );
     }
     let (w, h) = (ds.info.width, ds.info.height);
     println!("worst sigma ratio filter/batch: {worst:.3}");

@@ -8,12 +8,12 @@
 //! (counting global allocator below), and an analytic flop estimate of the
 //! square-root-information algebra per epoch (see `srif_flops`).
 
-use srecal::estimator::{EpochStats, Estimator, Mode};
-use srecal::layout::{pose, N, NA, WINDOW};
-use srecal::offline::{config, nominal_calibration, PriorSigmas};
-use srecal::sim::{simulate, SimOptions};
-use srecal::srif::{Srif, StateVec};
 use nalgebra::SMatrix;
+use srecal::estimator::{EpochStats, Estimator, Mode};
+use srecal::layout::{N, NA, WINDOW, pose};
+use srecal::offline::{PriorSigmas, config, nominal_calibration};
+use srecal::sim::{SimOptions, simulate};
+use srecal::srif::{Srif, StateVec};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::Relaxed};
@@ -100,7 +100,11 @@ fn srif_flops(mode: Mode, s: &EpochStats) -> f64 {
         Mode::Paper => 0.0,
     };
     let per_pass = merge + project + n * (n + 1.0) + n * n;
-    let slide = if s.epoch as usize >= WINDOW { 6.0 * n * n } else { 0.0 };
+    let slide = if s.epoch as usize >= WINDOW {
+        6.0 * n * n
+    } else {
+        0.0
+    };
     s.passes as f64 * per_pass + slide
 }
 
@@ -133,11 +137,18 @@ fn median_f(v: &mut [f64]) -> f64 {
 fn case(mode: Mode, points: usize) -> Row {
     let mut times = Vec::new();
     let mut runs = Vec::new();
-    let (mut rows, mut acc, mut merged, mut passes, mut flops, mut n_stats) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut rows, mut acc, mut merged, mut passes, mut flops, mut n_stats) =
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut warm_allocs, mut steady_allocs, mut steady_epochs) = (0, 0, 0);
     for seed in 1..=REPS {
-        let ds = simulate(&SimOptions { points_per_epoch: points, ..SimOptions::paper(seed) });
-        let mut est = Estimator::new(nominal_calibration(&ds), config(&ds, mode, &PriorSigmas::default()));
+        let ds = simulate(&SimOptions {
+            points_per_epoch: points,
+            ..SimOptions::paper(seed)
+        });
+        let mut est = Estimator::new(
+            nominal_calibration(&ds),
+            config(&ds, mode, &PriorSigmas::default()),
+        );
         times.reserve(ds.epochs.len());
         let t_run = Instant::now();
         ALLOCS.store(0, Relaxed);
@@ -218,7 +229,12 @@ fn merge_rate(first: usize, reps: usize) -> f64 {
 fn machine() -> String {
     let model = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
         .unwrap_or_else(|| "unknown CPU".into());
     let nproc = std::thread::available_parallelism().map_or(0, |n| n.get());
     format!("{model}, nproc {nproc}")
@@ -231,8 +247,14 @@ fn main() {
         .stack_size(256 << 20)
         .spawn(|| {
             // one untimed run first (page faults, frequency ramp-up)
-            let ds = simulate(&SimOptions { points_per_epoch: 185, ..SimOptions::paper(99) });
-            let mut est = Estimator::new(nominal_calibration(&ds), config(&ds, Mode::Full, &PriorSigmas::default()));
+            let ds = simulate(&SimOptions {
+                points_per_epoch: 185,
+                ..SimOptions::paper(99)
+            });
+            let mut est = Estimator::new(
+                nominal_calibration(&ds),
+                config(&ds, Mode::Full, &PriorSigmas::default()),
+            );
             for e in &ds.epochs {
                 black_box(est.process(e.index, ds.rows_of(e.index)));
             }
@@ -249,16 +271,33 @@ fn main() {
         .join()
         .expect("bench thread");
 
-    println!("srecal step 1, paper preset (SimOptions::paper(seed), 92 epochs, seeds 1..={REPS}), one thread");
+    println!(
+        "srecal step 1, paper preset (SimOptions::paper(seed), 92 epochs, seeds 1..={REPS}), one thread"
+    );
     println!("machine: {}", machine());
     println!(
         "times: per-epoch Estimator::process over {REPS} runs (epochs 0..{SKIP} skipped); median/p99 of the pooled calls, run = median of {REPS} whole runs;"
     );
-    println!("shared machine, expect noise. allocs: heap allocations per epoch after a {WARMUP}-epoch warm-up (warm-up total in brackets, worst run).");
-    println!("SRIF Mflop: analytic count of merge + point projection + shift + solve per epoch (linearisation not counted; see srif_flops).");
+    println!(
+        "shared machine, expect noise. allocs: heap allocations per epoch after a {WARMUP}-epoch warm-up (warm-up total in brackets, worst run)."
+    );
+    println!(
+        "SRIF Mflop: analytic count of merge + point projection + shift + solve per epoch (linearisation not counted; see srif_flops)."
+    );
     println!();
     let header = [
-        "mode", "pts", "rows/ep", "accepted", "merged/pass", "passes", "median ms", "p99 ms", "run s", "allocs/ep", "(warm-up)", "SRIF Mflop/ep",
+        "mode",
+        "pts",
+        "rows/ep",
+        "accepted",
+        "merged/pass",
+        "passes",
+        "median ms",
+        "p99 ms",
+        "run s",
+        "allocs/ep",
+        "(warm-up)",
+        "SRIF Mflop/ep",
         "GF/s",
     ];
     let cells: Vec<[String; 13]> = rows
@@ -281,18 +320,47 @@ fn main() {
             ]
         })
         .collect();
-    let width: Vec<usize> = (0..header.len()).map(|c| cells.iter().map(|r| r[c].len()).chain([header[c].len()]).max().unwrap_or(0)).collect();
+    let width: Vec<usize> = (0..header.len())
+        .map(|c| {
+            cells
+                .iter()
+                .map(|r| r[c].len())
+                .chain([header[c].len()])
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
     let line = |v: &[&str]| {
-        let s: Vec<String> = v.iter().enumerate().map(|(c, x)| if c == 0 { format!("{x:<w$}", w = width[c]) } else { format!("{x:>w$}", w = width[c]) }).collect();
+        let s: Vec<String> = v
+            .iter()
+            .enumerate()
+            .map(|(c, x)| {
+                if c == 0 {
+                    format!("{x:<w$}", w = width[c])
+                } else {
+                    format!("{x:>w$}", w = width[c])
+                }
+            })
+            .collect();
         println!("{}", s.join("  ").trim_end());
     };
     line(&header);
-    line(&width.iter().map(|&w| "-".repeat(w)).collect::<Vec<_>>().iter().map(String::as_str).collect::<Vec<_>>());
+    line(
+        &width
+            .iter()
+            .map(|&w| "-".repeat(w))
+            .collect::<Vec<_>>()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     for r in &cells {
         line(&r.iter().map(String::as_str).collect::<Vec<_>>());
     }
     println!();
-    println!("GF/s = mean SRIF Mflop per epoch / median ms: an effective rate (the time also covers the uncounted linearisation).");
+    println!(
+        "GF/s = mean SRIF Mflop per epoch / median ms: an effective rate (the time also covers the uncounted linearisation)."
+    );
     println!(
         "Srif::merge alone, dense {BATCH}-row blocks into a dense factor (same flop formula): {:.2} GF/s from column 0 (K = {N}), {:.2} GF/s from column {} (K = {}).",
         rates.0,

@@ -58,7 +58,10 @@ impl Tag {
         if n == 0 || !s.is_ascii() {
             return None;
         }
-        let mut tag = Tag { len: n as u8, buf: [0; 31] };
+        let mut tag = Tag {
+            len: n as u8,
+            buf: [0; 31],
+        };
         tag.buf[..n].copy_from_slice(&s.as_bytes()[..n]);
         Some(tag)
     }
@@ -158,7 +161,10 @@ pub struct Record {
 
 impl Record {
     fn new(source: &'static str) -> Record {
-        Record { source, ..Record::default() }
+        Record {
+            source,
+            ..Record::default()
+        }
     }
 
     /// Range checks, so that a corrupt-but-checksummed field cannot pass as a fix: angles,
@@ -168,7 +174,14 @@ impl Record {
     fn checked(mut self) -> Result<Record, Reject> {
         let within = |x: Option<f64>, lo: f64, hi: f64| x.is_none_or(|v| (lo..=hi).contains(&v));
         let all = |xs: &[Option<f64>], lo: f64, hi: f64| xs.iter().all(|&x| within(x, lo, hi));
-        let sds = [self.sd_n_m, self.sd_e_m, self.sd_d_m, self.sd_roll_deg, self.sd_pitch_deg, self.sd_heading_deg];
+        let sds = [
+            self.sd_n_m,
+            self.sd_e_m,
+            self.sd_d_m,
+            self.sd_roll_deg,
+            self.sd_pitch_deg,
+            self.sd_heading_deg,
+        ];
         let ok = within(self.lat_deg, -90.0, 90.0)
             && within(self.lon_deg, -180.0, 180.0)
             && within(self.roll_deg, -180.0, 180.0)
@@ -241,13 +254,20 @@ pub struct Summary {
 impl Summary {
     /// Records per source, in order of first appearance.
     pub fn by_source(&self) -> impl Iterator<Item = (&'static str, u64)> + '_ {
-        self.by_source.iter().copied().take_while(|(s, _)| !s.is_empty())
+        self.by_source
+            .iter()
+            .copied()
+            .take_while(|(s, _)| !s.is_empty())
     }
 
     fn count(&mut self, source: &'static str) {
         self.records += 1;
         // 16 slots exceed the number of sources; a 17th would only go uncounted here.
-        if let Some(slot) = self.by_source.iter_mut().find(|(s, _)| s.is_empty() || *s == source) {
+        if let Some(slot) = self
+            .by_source
+            .iter_mut()
+            .find(|(s, _)| s.is_empty() || *s == source)
+        {
             *slot = (source, slot.1 + 1);
         }
     }
@@ -327,7 +347,12 @@ impl Decoder {
     }
 }
 
-fn handle(line: &[u8], clock: &mut nmea::Clock, sum: &mut Summary, on_record: &mut impl FnMut(&Record)) {
+fn handle(
+    line: &[u8],
+    clock: &mut nmea::Clock,
+    sum: &mut Summary,
+    on_record: &mut impl FnMut(&Record),
+) {
     let line = line.trim_ascii_end();
     let Some(&start) = line.first() else { return }; // the framer never hands out empty lines
     // `#` and `%` open NovAtel logs only when a log name follows; `# comment` is text.
@@ -411,7 +436,10 @@ impl<'a> Fields<'a> {
     fn num(&mut self) -> Result<Option<f64>, Reject> {
         match self.text() {
             "" => Ok(None),
-            s => s.parse::<f64>().map(|v| v.is_finite().then_some(v)).map_err(|_| Reject::Invalid),
+            s => s
+                .parse::<f64>()
+                .map(|v| v.is_finite().then_some(v))
+                .map_err(|_| Reject::Invalid),
         }
     }
 

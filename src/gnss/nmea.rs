@@ -68,7 +68,12 @@ fn days_from_civil(y: i64, m: u8, d: u8) -> Option<i64> {
 // (midnight, 1970-01-01).
 macro_rules! sod {
     ($time:expr) => {
-        $time.and_then(|t| t.signed_duration_since(Default::default()).num_nanoseconds()).map(|ns| ns as f64 / 1e9)
+        $time
+            .and_then(|t| {
+                t.signed_duration_since(Default::default())
+                    .num_nanoseconds()
+            })
+            .map(|ns| ns as f64 / 1e9)
     };
 }
 macro_rules! days {
@@ -85,7 +90,10 @@ fn widen(x: Option<f32>) -> Option<f64> {
     impl Write for Buf {
         fn write_str(&mut self, s: &str) -> std::fmt::Result {
             let end = self.1 + s.len();
-            self.0.get_mut(self.1..end).ok_or(std::fmt::Error)?.copy_from_slice(s.as_bytes());
+            self.0
+                .get_mut(self.1..end)
+                .ok_or(std::fmt::Error)?
+                .copy_from_slice(s.as_bytes());
             self.1 = end;
             Ok(())
         }
@@ -98,7 +106,10 @@ fn widen(x: Option<f32>) -> Option<f64> {
 
 /// `$body*hh` → body, after checking the XOR checksum of the bytes between `$` and `*`.
 fn verify(line: &[u8]) -> Result<&str, Reject> {
-    let star = line.iter().rposition(|&b| b == b'*').ok_or(Reject::Malformed)?;
+    let star = line
+        .iter()
+        .rposition(|&b| b == b'*')
+        .ok_or(Reject::Malformed)?;
     let hex = std::str::from_utf8(&line[star + 1..]).map_err(|_| Reject::Malformed)?;
     if hex.len() != 2 {
         return Err(Reject::Malformed);
@@ -136,7 +147,9 @@ pub(crate) fn decode(line: &[u8], clock: &mut Clock) -> Result<Record, Reject> {
     };
     match nmea::parse_str(sentence) {
         Ok(parsed) => record(parsed, clock),
-        Err(Error::Unknown(_) | Error::Unsupported(_) | Error::DisabledSentence) => Err(Reject::Unknown),
+        Err(Error::Unknown(_) | Error::Unsupported(_) | Error::DisabledSentence) => {
+            Err(Reject::Unknown)
+        }
         Err(Error::ChecksumMismatch { .. }) => Err(Reject::BadChecksum),
         // The crate rejects some no-fix forms (GNS `,,,,,NNNN`) on other fields.
         Err(_) if position_field(kind, body) == Some("") => Err(Reject::NoFix),
@@ -175,7 +188,11 @@ fn compatible<'a>(kind: &str, body: &str, buf: &'a mut [u8; 128]) -> Option<&'a 
     buf[1 + head.len()..=n].copy_from_slice(tail.as_bytes());
     let sum = buf[1..=n].iter().fold(0, |x, b| x ^ b);
     let hex = b"0123456789ABCDEF";
-    buf[n + 1..n + 4].copy_from_slice(&[b'*', hex[usize::from(sum >> 4)], hex[usize::from(sum & 15)]]);
+    buf[n + 1..n + 4].copy_from_slice(&[
+        b'*',
+        hex[usize::from(sum >> 4)],
+        hex[usize::from(sum & 15)],
+    ]);
     std::str::from_utf8(&buf[..n + 4]).ok()
 }
 

@@ -19,7 +19,11 @@ const TABLE: [u32; 256] = {
         let mut crc = i as u32;
         let mut bit = 0;
         while bit < 8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+            crc = if crc & 1 == 1 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
             bit += 1;
         }
         table[i] = crc;
@@ -32,11 +36,16 @@ const TABLE: [u32; 256] = {
 /// initial value 0 and no final inversion (zlib's crc32 differs in both), taken over the
 /// bytes between the `#` (or `%`) and the `*`, exclusive.
 pub fn crc32(bytes: &[u8]) -> u32 {
-    bytes.iter().fold(0, |crc, &b| (crc >> 8) ^ TABLE[((crc ^ u32::from(b)) & 0xff) as usize])
+    bytes.iter().fold(0, |crc, &b| {
+        (crc >> 8) ^ TABLE[((crc ^ u32::from(b)) & 0xff) as usize]
+    })
 }
 
 pub(crate) fn decode(line: &[u8]) -> Result<Record, Reject> {
-    let star = line.iter().rposition(|&b| b == b'*').ok_or(Reject::Malformed)?;
+    let star = line
+        .iter()
+        .rposition(|&b| b == b'*')
+        .ok_or(Reject::Malformed)?;
     let hex = std::str::from_utf8(&line[star + 1..]).map_err(|_| Reject::Malformed)?;
     if hex.len() != 8 {
         return Err(Reject::Malformed);
@@ -60,9 +69,21 @@ pub(crate) fn decode(line: &[u8]) -> Result<Record, Reject> {
         "BESTPOSA" => bestpos(gps_time(Record::new("BESTPOSA"), &mut h)?, &mut d),
         _ => {
             if let Some(n) = MARK_TIME.iter().position(|&m| m == name) {
-                mark_time(Record { mark: Some(n as u8 + 1), ..Record::new(MARK_TIME[n]) }, &mut d)
+                mark_time(
+                    Record {
+                        mark: Some(n as u8 + 1),
+                        ..Record::new(MARK_TIME[n])
+                    },
+                    &mut d,
+                )
             } else if let Some(n) = MARK_PVA.iter().position(|&m| m == name) {
-                pva(Record { mark: Some(n as u8 + 1), ..Record::new(MARK_PVA[n]) }, &mut d)
+                pva(
+                    Record {
+                        mark: Some(n as u8 + 1),
+                        ..Record::new(MARK_PVA[n])
+                    },
+                    &mut d,
+                )
             } else {
                 Err(Reject::Unknown)
             }
