@@ -11,7 +11,7 @@ use crate::dataset::Row;
 use crate::layout::{CALIB, CALIB_DIM, N, NA, POSE_DIM, WINDOW, pose};
 use crate::motion;
 use crate::pose::Pose;
-use crate::reprojection::{Columns, Geometry, Reject, project_out, residuals, triangulate};
+use crate::reprojection::{Columns, Geometry, Reject, project_out, residuals, triangulate_from};
 use crate::so3;
 use crate::sre::{LOCAL, sre_rows};
 use crate::srif::{Block, MAX_ROWS, Srif, StateVec};
@@ -449,12 +449,14 @@ impl<C: CameraModel> Estimator<C> {
                     .get(s0 + j)
                     .map_or(Pose::identity(), |s| s.pose)
             });
-            self.scratch.status[i] = match triangulate(
+            let warm = (!first && self.scratch.status[i].is_none()).then_some(&self.scratch.point[i]);
+            self.scratch.status[i] = match triangulate_from(
                 &self.state.cal,
                 &poses[..m],
                 t.obs(),
                 sigma,
                 &self.cfg.geometry,
+                warm,
             ) {
                 Ok((p, c)) => {
                     self.scratch.point[i] = p;

@@ -74,6 +74,19 @@ pub fn triangulate<C: CameraModel>(
     sigma: f64,
     geo: &Geometry,
 ) -> Result<(Vector3<f64>, f64), Reject> {
+    triangulate_from(cal, poses, obs, sigma, geo, None)
+}
+
+/// [`triangulate`], starting Gauss–Newton from `start` when given (a later pass over the
+/// same track: the point moved little, one or two iterations suffice).
+pub fn triangulate_from<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    poses: &[Pose],
+    obs: &[[f64; 4]],
+    sigma: f64,
+    geo: &Geometry,
+    start: Option<&Vector3<f64>>,
+) -> Result<(Vector3<f64>, f64), Reject> {
     // Linear midpoint of all rays, then Gauss–Newton on the pixel residuals.
     let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
     let mut dirs = [Vector3::zeros(); MAX_ROWS / 2];
@@ -97,7 +110,10 @@ pub fn triangulate<C: CameraModel>(
     if !(max_cos_par < geo.min_parallax.cos()) {
         return Err(Reject::Parallax);
     }
-    let mut point = a.cholesky().ok_or(Reject::Triangulation)?.solve(&b);
+    let mut point = match start {
+        Some(p) => *p,
+        None => a.cholesky().ok_or(Reject::Triangulation)?.solve(&b),
+    };
     let mut chi2 = 0.0;
     for iter in 0..8 {
         let (mut h, mut g) = (Matrix3::zeros(), Vector3::zeros());

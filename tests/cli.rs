@@ -1,0 +1,83 @@
+//! The `srecal` binary end to end: real files, real process, real exit codes.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::io::Write;
+
+fn srecal() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_srecal"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("srecal-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn help_explains_every_subcommand() {
+    let out = srecal().arg("--help").output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    for sub in ["demo", "simulate", "calibrate", "gnss-decode"] {
+        assert!(text.contains(sub), "{sub} missing from --help");
+        let o = srecal().args([sub, "--help"]).output().unwrap();
+        assert!(o.status.success() && o.stdout.len() > 100, "{sub} --help");
+    }
+}
+
+#[test]
+fn simulate_then_calibrate_writes_documents() {
+    let dir = tmp("run");
+    let ok = srecal().args(["simulate", "--seed", "3", "--epochs", "20", "--points", "150", "--out"]).arg(&dir).status().unwrap();
+    assert!(ok.success());
+    let (out, stream) = (dir.join("calibration.json"), dir.join("epochs.jsonl"));
+    let o = srecal().arg("calibrate").arg(&dir).arg("--out").arg(&out).arg("--stream").arg(&stream).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("truth") && table.contains("paper SRE2") && table.contains("ray map error"), "{table}");
+    let doc = srecal::document::Document::from_json(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(doc.epoch, 19);
+    let lines = std::fs::read_to_string(&stream).unwrap();
+    assert_eq!(lines.lines().count(), 20);
+    for l in lines.lines() {
+        srecal::document::Document::from_json(l).unwrap();
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_is_a_clear_error_not_a_panic() {
+    let o = srecal().args(["calibrate", "/nonexistent/dataset"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("dataset.toml") && !e.contains("panicked"), "{e}");
+
+    let dir = tmp("bad");
+    assert!(srecal().args(["simulate", "--epochs", "5", "--points", "50", "--out"]).arg(&dir).status().unwrap().success());
+    let tracks = dir.join("tracks.csv");
+    let mut text = std::fs::read_to_string(&tracks).unwrap();
+    text.push_str("3,12.5,abc,1,2,3,4,5,6,7\n");
+    std::fs::write(&tracks, text).unwrap();
+    let o = srecal().arg("calibrate").arg(&dir).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("tracks.csv") && e.contains("column 3"), "{e}");
+    let o = srecal().args(["simulate", "--outliers", "2", "--out"]).arg(&dir).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--outliers"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn gnss_decode_reads_stdin() {
+    let mut child = srecal().args(["gnss-decode", "-"]).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47\r\njunk\xff\r\n$GPGGA,bad*00\r\n")
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("\"source\":\"GGA\"") && out.contains("\"lat_deg\":48.1173"), "{out}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 bad checksum"), "{}", String::from_utf8_lossy(&o.stderr));
+}
