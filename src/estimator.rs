@@ -17,7 +17,7 @@ use crate::sre::{LOCAL, sre_rows};
 use crate::srif::{Block, MAX_ROWS, Srif, StateVec};
 use crate::state::{Slot, State};
 use crate::tracks::{MAX_ROWS as MAX_EPOCH_ROWS, TrackCounts, Tracks};
-use nalgebra::{Matrix6, SMatrix, SVector, Vector3};
+use nalgebra::{SMatrix, SVector, Vector3};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
@@ -88,12 +88,15 @@ pub struct EpochStats {
     pub diverged: bool,
 }
 
-/// A pose leaving the window, with its marginal covariance (δθ, δX): step 2 input.
+/// A pose leaving the window (its last measurement has been used) with the next one,
+/// and their joint covariance in (δθ, δX) of both: what step 2 needs for the increment
+/// ΔX = X_next − X and its correlation with the neighbouring increments.
 #[derive(Clone, Copy, Debug)]
 pub struct FinalPose {
     pub epoch: u32,
     pub pose: Pose,
-    pub cov: Matrix6<f64>,
+    pub next: Pose,
+    pub cov: SMatrix<f64, 12, 12>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -344,15 +347,17 @@ impl<C: CameraModel> Estimator<C> {
         };
         let mut finalised = None;
         if self.state.slots.len() == WINDOW {
-            let old = self.state.slots[0];
-            let cov = if old.fixed {
-                Matrix6::zeros()
-            } else {
-                self.srif.block_covariance(pose(0))
-            };
+            let (old, next) = (self.state.slots[0], self.state.slots[1]);
+            let mut cov = self.srif.block_covariance::<12>(pose(0));
+            if old.fixed {
+                // the datum is exact: its block is the untouched identity of a fixed slot
+                cov.rows_mut(0, POSE_DIM).fill(0.0);
+                cov.columns_mut(0, POSE_DIM).fill(0.0);
+            }
             finalised = Some(FinalPose {
                 epoch: old.epoch,
                 pose: old.pose,
+                next: next.pose,
                 cov,
             });
             self.srif.slide(&self.cfg.new_pose_sigma);
@@ -449,7 +454,8 @@ impl<C: CameraModel> Estimator<C> {
                     .get(s0 + j)
                     .map_or(Pose::identity(), |s| s.pose)
             });
-            let warm = (!first && self.scratch.status[i].is_none()).then_some(&self.scratch.point[i]);
+            let warm =
+                (!first && self.scratch.status[i].is_none()).then_some(&self.scratch.point[i]);
             self.scratch.status[i] = match triangulate_from(
                 &self.state.cal,
                 &poses[..m],

@@ -159,13 +159,12 @@ impl Srif {
         inv * inv.transpose()
     }
 
-    /// Marginal covariance of the 6 states at `col` (columns of R^-1 by back substitution).
-    pub fn block_covariance(&self, col: usize) -> SMatrix<f64, POSE_DIM, POSE_DIM> {
+    /// Marginal covariance of the K states from `col` on: with Y = R^-T E (E the unit
+    /// columns col..col+K, by forward substitution), the block is Yᵀ Y.
+    pub fn block_covariance<const K: usize>(&self, col: usize) -> SMatrix<f64, K, K> {
         let r = &*self.r;
-        // rows i of R^-T ... we need S = R^-1; cov = S S^T; block rows col..col+6 of S.
-        // Solve R^T Y = E (E = unit columns col..col+6): Y = R^-T E, cov_block = Y^T Y.
-        let mut y = SMatrix::<f64, N, POSE_DIM>::zeros();
-        for k in 0..POSE_DIM {
+        let mut y = SMatrix::<f64, N, K>::zeros();
+        for k in 0..K {
             for i in 0..N {
                 let mut s = if i == col + k { 1.0 } else { 0.0 };
                 for j in 0..i {
@@ -221,7 +220,7 @@ mod tests {
         assert!((r.transpose() * &r - &info).norm() < 1e-9 * info.norm());
         let cov = info.try_inverse().unwrap();
         let cc = f.calib_covariance();
-        let bc = f.block_covariance(6);
+        let bc = f.block_covariance::<POSE_DIM>(6);
         for i in 0..CALIB_DIM {
             assert!(
                 (cc[(i, i)] - cov[(CALIB + i, CALIB + i)]).abs()

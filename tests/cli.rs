@@ -1,8 +1,8 @@
 //! The `srecal` binary end to end: real files, real process, real exit codes.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::io::Write;
 
 fn srecal() -> Command {
     Command::new(env!("CARGO_BIN_EXE_srecal"))
@@ -28,14 +28,32 @@ fn help_explains_every_subcommand() {
 #[test]
 fn simulate_then_calibrate_writes_documents() {
     let dir = tmp("run");
-    let ok = srecal().args(["simulate", "--seed", "3", "--epochs", "20", "--points", "150", "--out"]).arg(&dir).status().unwrap();
+    let ok = srecal()
+        .args([
+            "simulate", "--seed", "3", "--epochs", "20", "--points", "150", "--out",
+        ])
+        .arg(&dir)
+        .status()
+        .unwrap();
     assert!(ok.success());
     let (out, stream) = (dir.join("calibration.json"), dir.join("epochs.jsonl"));
-    let o = srecal().arg("calibrate").arg(&dir).arg("--out").arg(&out).arg("--stream").arg(&stream).output().unwrap();
+    let o = srecal()
+        .arg("calibrate")
+        .arg(&dir)
+        .arg("--out")
+        .arg(&out)
+        .arg("--stream")
+        .arg(&stream)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let table = String::from_utf8_lossy(&o.stdout);
-    assert!(table.contains("truth") && table.contains("paper SRE2") && table.contains("ray map error"), "{table}");
-    let doc = srecal::document::Document::from_json(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert!(
+        table.contains("truth") && table.contains("paper SRE2") && table.contains("ray map error"),
+        "{table}"
+    );
+    let doc =
+        srecal::document::Document::from_json(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(doc.epoch, 19);
     let lines = std::fs::read_to_string(&stream).unwrap();
     assert_eq!(lines.lines().count(), 20);
@@ -47,28 +65,51 @@ fn simulate_then_calibrate_writes_documents() {
 
 #[test]
 fn bad_input_is_a_clear_error_not_a_panic() {
-    let o = srecal().args(["calibrate", "/nonexistent/dataset"]).output().unwrap();
+    let o = srecal()
+        .args(["calibrate", "/nonexistent/dataset"])
+        .output()
+        .unwrap();
     assert_eq!(o.status.code(), Some(1));
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("dataset.toml") && !e.contains("panicked"), "{e}");
 
     let dir = tmp("bad");
-    assert!(srecal().args(["simulate", "--epochs", "5", "--points", "50", "--out"]).arg(&dir).status().unwrap().success());
+    assert!(
+        srecal()
+            .args(["simulate", "--epochs", "5", "--points", "50", "--out"])
+            .arg(&dir)
+            .status()
+            .unwrap()
+            .success()
+    );
     let tracks = dir.join("tracks.csv");
     let mut text = std::fs::read_to_string(&tracks).unwrap();
     text.push_str("3,12.5,abc,1,2,3,4,5,6,7\n");
     std::fs::write(&tracks, text).unwrap();
     let o = srecal().arg("calibrate").arg(&dir).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && e.contains("tracks.csv") && e.contains("column 3"), "{e}");
-    let o = srecal().args(["simulate", "--outliers", "2", "--out"]).arg(&dir).output().unwrap();
+    assert!(
+        !o.status.success() && e.contains("tracks.csv") && e.contains("column 3"),
+        "{e}"
+    );
+    let o = srecal()
+        .args(["simulate", "--outliers", "2", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--outliers"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn gnss_decode_reads_stdin() {
-    let mut child = srecal().args(["gnss-decode", "-"]).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut child = srecal()
+        .args(["gnss-decode", "-"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     child
         .stdin
         .take()
@@ -78,6 +119,13 @@ fn gnss_decode_reads_stdin() {
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success());
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(out.contains("\"source\":\"GGA\"") && out.contains("\"lat_deg\":48.1173"), "{out}");
-    assert!(String::from_utf8_lossy(&o.stderr).contains("1 bad checksum"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        out.contains("\"source\":\"GGA\"") && out.contains("\"lat_deg\":48.1173"),
+        "{out}"
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("1 bad checksum"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -164,3 +164,43 @@ fn documents_carry_health() {
         assert_eq!(&back, d);
     }
 }
+
+/// The poses handed to step 2 carry honest covariances: the mean normalised error of the
+/// finalised poses against the truth is that of a χ²(6) (mean 6). One run's poses share
+/// most of their error (drift), so six runs are pooled (measured: 4.4; per run 2.7–6.9).
+#[test]
+fn finalised_poses_have_honest_covariances() {
+    let mut nees = Vec::new();
+    for seed in 51..57 {
+        let (ds, truth) = simulate_with_truth(&SimOptions {
+            epochs: 60,
+            ..small(seed)
+        });
+        let out = calibrate(
+            &ds,
+            nominal_calibration(&ds),
+            config(&ds, Mode::Full, &PriorSigmas::default()),
+            |_| {},
+        );
+        for f in out
+            .reports
+            .iter()
+            .filter_map(|r| r.finalised)
+            .filter(|f| f.epoch > 10)
+        {
+            let t = &truth.cameras[f.epoch as usize];
+            let mut e = nalgebra::Vector6::zeros();
+            e.fixed_rows_mut::<3>(0)
+                .copy_from(&srecal::so3::log(&(t.rot.transpose() * f.pose.rot)));
+            e.fixed_rows_mut::<3>(3).copy_from(&(f.pose.pos - t.pos));
+            let c: nalgebra::Matrix6<f64> = f.cov.fixed_view::<6, 6>(0, 0).into();
+            nees.push((e.transpose() * c.try_inverse().unwrap() * e)[0]);
+        }
+    }
+    let mean = nees.iter().sum::<f64>() / nees.len() as f64;
+    assert!(
+        nees.len() > 30 && (3.0..10.0).contains(&mean),
+        "mean NEES {mean} over {}",
+        nees.len()
+    );
+}
