@@ -167,9 +167,8 @@ impl Document {
                 });
             }
         }
-        // The first parse gives errors with line and column; the second the exact values.
-        serde_json::from_str::<Document>(s)?;
-        let doc = Document::deserialize(exact_numbers(s)?)?;
+        // float_roundtrip (Cargo.toml) makes the parsed numbers exact
+        let doc: Document = serde_json::from_str(s)?;
         doc.check_finite()?;
         Ok(doc)
     }
@@ -263,61 +262,6 @@ impl Document {
     }
 }
 
-/// `s` (valid JSON) as a value whose numbers are exactly those written. serde_json without
-/// its `float_roundtrip` feature may read a float one ulp off, which would break exact
-/// write→read round trips; so each number token is swapped for its ordinal, the text
-/// parsed, and the ordinals replaced by the tokens as read by Rust's exact `str::parse`.
-/// (With `float_roundtrip` enabled in Cargo.toml this could be `serde_json::from_str`.)
-fn exact_numbers(s: &str) -> Result<serde_json::Value, serde_json::Error> {
-    let mut text = String::with_capacity(s.len());
-    let mut tokens: Vec<&str> = Vec::new();
-    let (mut in_string, mut escaped) = (false, false);
-    let mut chars = s.char_indices().peekable();
-    while let Some((i, c)) = chars.next() {
-        if in_string {
-            (in_string, escaped) = (escaped || c != '"', !escaped && c == '\\');
-        } else if c == '-' || c.is_ascii_digit() {
-            let mut end = i + 1;
-            while let Some(&(j, d)) = chars
-                .peek()
-                .filter(|(_, d)| d.is_ascii_digit() || "+-.eE".contains(*d))
-            {
-                end = j + d.len_utf8();
-                chars.next();
-            }
-            text += &tokens.len().to_string();
-            tokens.push(&s[i..end]);
-            continue;
-        } else {
-            in_string = c == '"';
-        }
-        text.push(c);
-    }
-    fn restore(v: &mut serde_json::Value, tokens: &[&str]) {
-        use serde_json::Value;
-        match v {
-            Value::Number(n) => {
-                let t = tokens[n.as_u64().expect("an ordinal") as usize];
-                *v = match (t.parse::<u64>(), t.parse::<i64>()) {
-                    (Ok(u), _) => Value::from(u),
-                    (_, Ok(i)) => Value::from(i),
-                    // non-finite only from overflow, which serde_json rejected before
-                    _ => t
-                        .parse::<f64>()
-                        .ok()
-                        .and_then(serde_json::Number::from_f64)
-                        .map_or(Value::Null, Value::Number),
-                };
-            }
-            Value::Array(a) => a.iter_mut().for_each(|x| restore(x, tokens)),
-            Value::Object(o) => o.values_mut().for_each(|x| restore(x, tokens)),
-            _ => {}
-        }
-    }
-    let mut value = serde_json::from_str(&text)?;
-    restore(&mut value, &tokens);
-    Ok(value)
-}
 
 impl RotationDoc {
     pub fn from_matrix(c: &Matrix3<f64>) -> Self {
