@@ -262,7 +262,6 @@ impl Document {
     }
 }
 
-
 impl RotationDoc {
     pub fn from_matrix(c: &Matrix3<f64>) -> Self {
         RotationDoc {

@@ -8,6 +8,7 @@ pub mod chi2;
 pub mod dataset;
 pub mod document;
 pub mod estimator;
+pub mod export;
 pub mod geodesy;
 pub mod gnss;
 pub mod health;

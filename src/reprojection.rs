@@ -5,10 +5,10 @@
 
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, NI};
-use crate::layout::{BASELINE, LEFT, N, POSE_DIM, RIGHT, ROT_RL};
+use crate::layout::{BASELINE, CALIB, LEFT, N, POSE_DIM, RIGHT, ROT_RL};
 use crate::pose::{Pose, View, left_view, right_view};
 use crate::so3::skew;
-use crate::srif::{Block, MAX_ROWS};
+use crate::srif::{Block, MAX_ROWS, dot};
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 
 /// Why a measurement was not used.
@@ -232,58 +232,51 @@ pub fn project_out(
     pose0: usize,
     sigma: f64,
 ) -> (usize, f64) {
+    // The three reflectors that triangularise H_P, kept as full-length vectors.
+    let mut v = [[0.0; MAX_ROWS]; 3];
+    let mut beta = [0.0; 3];
     for c in 0..3 {
-        let mut norm2 = 0.0;
-        for i in c..rows {
-            norm2 += hp[(i, c)] * hp[(i, c)];
-        }
+        let norm2 = dot(
+            &hp.column(c).as_slice()[c..rows],
+            &hp.column(c).as_slice()[c..rows],
+        );
         let a = hp[(c, c)];
-        let norm = norm2.sqrt();
-        let alpha = if a > 0.0 { -norm } else { norm };
-        let v0 = a - alpha;
-        let vnorm2 = norm2 - a * a + v0 * v0;
+        let alpha = if a > 0.0 { -norm2.sqrt() } else { norm2.sqrt() };
+        let vnorm2 = norm2 - a * a + (a - alpha) * (a - alpha);
         if vnorm2 == 0.0 {
             continue;
         }
-        let beta = 2.0 / vnorm2;
-        let v = |i: usize, hp: &SMatrix<f64, MAX_ROWS, 3>| if i == c { v0 } else { hp[(i, c)] };
+        v[c][c..rows].copy_from_slice(&hp.column(c).as_slice()[c..rows]);
+        v[c][c] = a - alpha;
+        beta[c] = 2.0 / vnorm2;
         for l in c + 1..3 {
-            let mut s = 0.0;
-            for i in c..rows {
-                s += v(i, hp) * hp[(i, l)];
-            }
-            s *= beta;
-            for i in c..rows {
-                let vi = v(i, hp);
-                hp[(i, l)] -= s * vi;
-            }
-        }
-        for l in pose0..=N {
-            let mut s = 0.0;
-            for i in c..rows {
-                s += v(i, hp) * block[(i, l)];
-            }
-            if s == 0.0 {
-                continue;
-            }
-            s *= beta;
-            for i in c..rows {
-                let vi = v(i, hp);
-                block[(i, l)] -= s * vi;
-            }
-        }
-        hp[(c, c)] = alpha;
-        for i in c + 1..rows {
-            hp[(i, c)] = 0.0;
+            let col = &mut hp.column_mut(l);
+            let col = &mut col.as_mut_slice()[c..rows];
+            let s = beta[c] * dot(&v[c][c..rows], col);
+            col.iter_mut()
+                .zip(&v[c][c..rows])
+                .for_each(|(x, vi)| *x -= s * vi);
         }
     }
+    // Only the track's pose columns, the calibration and the right-hand side are non-zero.
+    let poses = pose0..(pose0 + POSE_DIM * rows / 4).min(CALIB);
     let out = rows - 3;
     let mut chi2 = 0.0;
-    for i in 0..out {
-        for l in pose0..=N {
-            block[(i, l)] = block[(i + 3, l)] / sigma;
+    for l in poses.chain(CALIB..=N) {
+        let col = &mut block.column_mut(l);
+        let col = &mut col.as_mut_slice()[..rows];
+        for c in 0..3 {
+            let s = beta[c] * dot(&v[c][c..rows], &col[c..]);
+            col[c..]
+                .iter_mut()
+                .zip(&v[c][c..rows])
+                .for_each(|(x, vi)| *x -= s * vi);
         }
-        chi2 += block[(i, N)] * block[(i, N)];
+        col.copy_within(3..rows, 0);
+        col[..out].iter_mut().for_each(|x| *x /= sigma);
+        if l == N {
+            chi2 = dot(&col[..out], &col[..out]);
+        }
     }
     (out, chi2)
 }

@@ -47,7 +47,7 @@ impl Srif {
         let b = block.as_mut_slice();
         for j in first_col..N {
             let bj = &b[j * M..j * M + m];
-            let sigma: f64 = bj.iter().map(|x| x * x).sum();
+            let sigma = dot(bj, bj);
             if sigma == 0.0 {
                 continue;
             }
@@ -61,8 +61,7 @@ impl Srif {
             for l in 0..NA - j - 1 {
                 let col = &mut tail[l * M..l * M + m];
                 let rl = &mut r[(j + 1 + l) * N + j];
-                let s =
-                    beta * (v0 * *rl + bj.iter().zip(col.iter()).map(|(x, y)| x * y).sum::<f64>());
+                let s = beta * (v0 * *rl + dot(bj, col));
                 if s == 0.0 {
                     continue;
                 }
@@ -175,6 +174,26 @@ impl Srif {
         }
         y.transpose() * y
     }
+}
+
+/// Dot product with eight independent partial sums: a plain `sum()` is one serial chain
+/// of additions (floating point is not reassociated), this lets the compiler use SIMD.
+#[inline]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 #[cfg(test)]
