@@ -170,7 +170,7 @@ impl RadialCamera {
             if !(r > 0.0) {
                 return None;
             }
-            if step.abs() < 1e-13 * target.max(1.0) {
+            if step.abs() < 1e-11 * target.max(1.0) {
                 return Some(m * (r / target));
             }
         }
