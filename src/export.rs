@@ -17,7 +17,7 @@
 //!
 //! [`Exported::fit_rms_px`] is the RMS of that error over the grid. [`Exported::fit_max_px`]
 //! is its maximum over the WHOLE image: besides the grid, the error is swept along the
-//! radius in 0.01 px steps from the principal point's distance to the image to its
+//! radius in 0.05 px steps from the principal point's distance to the image to its
 //! farthest corner, each local maximum refined by golden-section search. (Both models
 //! are radial about the same centre with fx = fy, so the error depends on r only and the
 //! sweep covers every pixel.) Mapping any pixel of the image observed → ideal with our
@@ -212,7 +212,7 @@ impl std::error::Error for ExportError {}
 /// Grid spacing of the fit, px.
 const GRID_STEP: u32 = 8;
 /// Radial sweep step for the maximum, px.
-const SWEEP_STEP_PX: f64 = 0.01;
+const SWEEP_STEP_PX: f64 = 0.05;
 
 /// Export `doc` for images of `width` × `height` px in `format`.
 pub fn export(
@@ -534,21 +534,16 @@ fn fit_camera(
     let rms = (sum2 / pts.len() as f64).sqrt();
     let e_r = |r: f64| lens.error(&k, &at(r));
     let errs: Vec<f64> = radii.iter().map(|&r| e_r(r)).collect();
-    for i in 0..errs.len() {
-        max = max.max(errs[i]);
-        let left = if i > 0 {
-            errs[i - 1]
-        } else {
-            f64::NEG_INFINITY
-        };
-        let right = if i + 1 < errs.len() {
-            errs[i + 1]
-        } else {
-            f64::NEG_INFINITY
-        };
-        if errs[i] >= left && errs[i] >= right && 0 < i && i + 1 < errs.len() {
-            max = max.max(golden_max(&e_r, radii[i - 1], radii[i + 1]));
-        }
+    max = errs.iter().copied().fold(max, f64::max);
+    // Between samples the error can exceed the sampled maximum only by about
+    // |e''|·step²/8 (≪ 1e-9 px), and only next to the largest sampled local maxima: refine
+    // the few largest (a lens without distortion has thousands of rounding-noise maxima).
+    let mut peaks: Vec<usize> = (1..errs.len().saturating_sub(1))
+        .filter(|&i| errs[i] >= errs[i - 1] && errs[i] >= errs[i + 1])
+        .collect();
+    peaks.sort_by(|&a, &b| errs[b].total_cmp(&errs[a]));
+    for &i in peaks.iter().take(8) {
+        max = max.max(golden_max(&e_r, radii[i - 1], radii[i + 1]));
     }
     if !(rms.is_finite() && max.is_finite()) {
         return Err(ExportError::FitFailed { camera: name });

@@ -86,6 +86,22 @@ enum Command {
         /// Capture file, or - for standard input
         input: PathBuf,
     },
+    /// Write a calibration document as Kalibr camchain, OpenCV FileStorage or ROS camera_info YAML (the radial model is fitted; the fit residual is printed)
+    Export {
+        /// A calibration document (srecal.calibration/1)
+        calibration: PathBuf,
+        #[arg(long, value_parser = ["kalibr", "opencv", "ros"])]
+        format: String,
+        /// Image width in pixels (documents do not carry it)
+        #[arg(long)]
+        width: u32,
+        /// Image height in pixels
+        #[arg(long)]
+        height: u32,
+        /// Folder for the files (created); default the current folder
+        #[arg(long, default_value = ".")]
+        out: PathBuf,
+    },
     /// Run step 1 on a dataset folder and write calibration documents
     Calibrate {
         dataset: PathBuf,
@@ -198,6 +214,28 @@ fn run(cli: Cli) -> Result<()> {
                 Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
                 Err(e) => return Err(format!("decoding {} failed: {e}", input.display())),
             }
+            Ok(())
+        }
+        Command::Export {
+            calibration,
+            format,
+            width,
+            height,
+            out,
+        } => {
+            let text = std::fs::read_to_string(&calibration)
+                .map_err(|e| format!("cannot read {}: {e}", calibration.display()))?;
+            let doc = Document::from_json(&text)
+                .map_err(|e| format!("{}: {e}", calibration.display()))?;
+            let format: srecal::export::Format = format.parse().map_err(|e| format!("{e}"))?;
+            let ex =
+                srecal::export::export(&doc, width, height, format).map_err(|e| e.to_string())?;
+            std::fs::create_dir_all(&out)
+                .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+            for (name, content) in &ex.files {
+                write_atomic(&out.join(name), content)?;
+            }
+            print!("{}", ex.summary());
             Ok(())
         }
         Command::Calibrate {

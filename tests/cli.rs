@@ -18,7 +18,7 @@ fn tmp(name: &str) -> PathBuf {
 fn help_explains_every_subcommand() {
     let out = srecal().arg("--help").output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    for sub in ["demo", "simulate", "calibrate", "gnss-decode"] {
+    for sub in ["demo", "simulate", "calibrate", "gnss-decode", "export"] {
         assert!(text.contains(sub), "{sub} missing from --help");
         let o = srecal().args([sub, "--help"]).output().unwrap();
         assert!(o.status.success() && o.stdout.len() > 100, "{sub} --help");
@@ -59,6 +59,28 @@ fn simulate_then_calibrate_writes_documents() {
     assert_eq!(lines.lines().count(), 20);
     for l in lines.lines() {
         srecal::document::Document::from_json(l).unwrap();
+    }
+    for (format, file) in [
+        ("kalibr", "camchain.yaml"),
+        ("opencv", "stereo_opencv.yaml"),
+        ("ros", "left.yaml"),
+    ] {
+        let o = srecal()
+            .arg("export")
+            .arg(&out)
+            .args([
+                "--format", format, "--width", "640", "--height", "480", "--out",
+            ])
+            .arg(dir.join(format))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("RMS"));
+        assert!(
+            std::fs::read_to_string(dir.join(format).join(file))
+                .unwrap()
+                .contains("480")
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
