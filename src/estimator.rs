@@ -194,6 +194,20 @@ impl<C: CameraModel> Estimator<C> {
 
     /// Process epoch `epoch` with its 4-view rows (each referencing epoch − 1).
     pub fn process(&mut self, epoch: u32, rows: &[Row]) -> EpochReport {
+        if let Some(last) = self.state.slots.last().filter(|s| s.epoch >= epoch) {
+            // an epoch again, or out of order: it cannot be placed, and nothing changes
+            let mut stats = EpochStats {
+                epoch,
+                rows_in: rows.len(),
+                ..EpochStats::default()
+            };
+            stats.tracks.invalid = rows.len();
+            return EpochReport {
+                stats,
+                pose: last.pose,
+                finalised: None,
+            };
+        }
         let mut stats = EpochStats {
             epoch,
             rows_in: rows.len(),
@@ -212,7 +226,6 @@ impl<C: CameraModel> Estimator<C> {
             self.state.clone_from(&self.pre_state);
             stats.diverged = true;
         }
-        self.srif.recentre();
         if self.cfg.mode == Mode::Full {
             self.reinit_newest(rows);
         }
@@ -261,6 +274,8 @@ impl<C: CameraModel> Estimator<C> {
             }
             self.last_state.clone_from(&self.state);
             self.state.retract(&delta);
+            // the factor follows the estimate (a later pass re-linearises anyway)
+            self.srif.shift(&delta);
             (step, scale, last_cost, solved) = (delta, 1.0, cost, true);
             let converged = decrement < 1.0f64.max(1e-3 * stats.dof as f64);
             if stats.accepted == 0
@@ -278,6 +293,7 @@ impl<C: CameraModel> Estimator<C> {
             let delta = self.srif.solve();
             if delta.iter().all(|x| x.is_finite()) {
                 self.state.retract(&delta);
+                self.srif.shift(&delta);
             }
         }
     }
@@ -372,7 +388,7 @@ impl<C: CameraModel> Estimator<C> {
         } else {
             last.pose
         };
-        if last.epoch + 1 == epoch {
+        if last.epoch.checked_add(1) == Some(epoch) {
             let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
             if let Some(p) = motion::solve_pose(
                 &self.state.cal,
@@ -397,14 +413,15 @@ impl<C: CameraModel> Estimator<C> {
         None.or(finalised)
     }
 
-    /// In full mode the newest pose has no measurement yet (its tracks are processed
-    /// when they end), only the motion solve relative to the previous pose as it was
-    /// before this epoch's update. Re-solve it against the updated previous pose and
-    /// calibration, so that the next epoch linearises at a consistent point. Its prior is
-    /// uninformative, so moving it changes nothing else.
+    /// In full mode the newest pose has (almost always) no measurement yet — its tracks
+    /// are processed when they end — only the motion solve relative to the previous pose
+    /// as it was before this epoch's update. Re-solve it against the updated previous pose
+    /// and calibration, so that the next epoch linearises at a consistent point.
     fn reinit_newest(&mut self, rows: &[Row]) {
         let n = self.state.slots.len();
-        if n < 2 || self.state.slots[n - 2].epoch + 1 != self.state.slots[n - 1].epoch {
+        if n < 2
+            || self.state.slots[n - 2].epoch.checked_add(1) != Some(self.state.slots[n - 1].epoch)
+        {
             return;
         }
         let (old_prev, newest) = (
@@ -428,6 +445,16 @@ impl<C: CameraModel> Estimator<C> {
         ) {
             guess = p;
         }
+        // the factor follows the move (it only matters when full-length tracks already
+        // informed this pose; otherwise its prior is uninformative)
+        let mut moved = StateVec::zeros();
+        moved
+            .fixed_rows_mut::<3>(pose(n - 1))
+            .copy_from(&so3::log(&(newest.rot.transpose() * guess.rot)));
+        moved
+            .fixed_rows_mut::<3>(pose(n - 1) + 3)
+            .copy_from(&(guess.pos - newest.pos));
+        self.srif.shift(&moved);
         self.state.slots[n - 1].pose = guess;
     }
 
@@ -443,7 +470,7 @@ impl<C: CameraModel> Estimator<C> {
         let mut nr = 0;
         for (i, t) in tracks.iter().enumerate() {
             st.measurements += 1;
-            let Some(s0) = self.state.slot_of(t.first_epoch) else {
+            let Some(s0) = self.state.slots_of(t.first_epoch, t.obs().len()) else {
                 self.scratch.status[i] = Some(Reject::Triangulation);
                 continue;
             };
@@ -495,7 +522,10 @@ impl<C: CameraModel> Estimator<C> {
                 continue;
             }
             st.cost += self.scratch.chi2[i];
-            let s0 = self.state.slot_of(t.first_epoch).unwrap_or(0);
+            let s0 = self
+                .state
+                .slots_of(t.first_epoch, t.obs().len())
+                .unwrap_or(0);
             let poses: [Pose; WINDOW] = core::array::from_fn(|j| {
                 self.state
                     .slots
@@ -536,7 +566,9 @@ impl<C: CameraModel> Estimator<C> {
     fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {
         let mut st = EpochStats::default();
         let n = self.state.slots.len();
-        if n < 2 || self.state.slots[n - 2].epoch + 1 != self.state.slots[n - 1].epoch {
+        if n < 2
+            || self.state.slots[n - 2].epoch.checked_add(1) != Some(self.state.slots[n - 1].epoch)
+        {
             return st;
         }
         let (prev, cur) = (self.state.slots[n - 2], self.state.slots[n - 1]);
@@ -612,7 +644,7 @@ impl<C: CameraModel> Estimator<C> {
 /// χ²/dof (about 0.65 for the degrees of freedom here) is used, not the median, so that
 /// even a majority of wrong matches cannot widen the gate for themselves.
 fn gate_scale(r: &mut [f64]) -> Option<f64> {
-    if r.len() < 10 {
+    if r.len() < 3 {
         return None;
     }
     r.sort_unstable_by(|a, b| a.total_cmp(b));

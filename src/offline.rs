@@ -42,7 +42,8 @@ impl Default for PriorSigmas {
 }
 
 impl PriorSigmas {
-    pub fn internal(&self, f0: f64) -> SVector<f64, CALIB_DIM> {
+    /// In internal units; the distortion scaling differs per camera (its own f0).
+    pub fn internal(&self, f0_left: f64, f0_right: f64) -> SVector<f64, CALIB_DIM> {
         let q = RadialParams {
             f: self.f_px,
             cx: self.c_px,
@@ -51,10 +52,11 @@ impl PriorSigmas {
             k2: self.k2,
             k3: self.k3,
         };
-        let cam = RadialCamera::sigma_from_params(f0, &q);
         let mut s = SVector::<f64, CALIB_DIM>::zeros();
-        s.fixed_rows_mut::<6>(0).copy_from(&cam);
-        s.fixed_rows_mut::<6>(6).copy_from(&cam);
+        s.fixed_rows_mut::<6>(0)
+            .copy_from(&RadialCamera::sigma_from_params(f0_left, &q));
+        s.fixed_rows_mut::<6>(6)
+            .copy_from(&RadialCamera::sigma_from_params(f0_right, &q));
         s[12] = self.baseline_m;
         s[13] = self.baseline_m;
         for i in 0..3 {
@@ -76,14 +78,18 @@ pub fn nominal_calibration(ds: &Dataset) -> StereoCalibration {
 }
 
 pub fn config(ds: &Dataset, mode: Mode, prior: &PriorSigmas) -> Config {
-    let mut c = Config::new(mode, ds.info.pixel_sigma, prior.internal(ds.info.left.f0));
+    let mut c = Config::new(
+        mode,
+        ds.info.pixel_sigma,
+        prior.internal(ds.info.left.f0, ds.info.right.f0),
+    );
     if mode == Mode::Paper {
         // below ~1° of parallax the SRE's first-order whitening misjudges the rows (χ²
         // tails 5× too heavy at 0.5 px on the paper preset); above it they are nominal
         c.geometry.min_parallax = 1f64.to_radians();
         // one epoch of SREs does not pin the calibration down, and an unrestricted step
         // lands in the wrong minima the SRE cost has at 0.5 px (measured from the truth)
-        c.max_step_sigmas = 0.1;
+        c.max_step_sigmas = 1.0;
     }
     c
 }

@@ -91,12 +91,9 @@ impl Srif {
     }
 
     /// The remaining cost ‖z‖² is dropped: after a solve the estimate moved to the minimum.
-    pub fn recentre(&mut self) {
-        self.r.column_mut(N).fill(0.0);
-    }
-
-    /// Set z = −R·e, i.e. the prior cost of the current linearisation point when it is
-    /// `e` away (⊟) from where this factor was centred.
+    /// Re-centre the factor on an estimate moved by `e` (⊟) from where it was centred:
+    /// z ← z − R·e. After a full Gauss–Newton step z becomes 0; after a shortened one the
+    /// part of the step not taken stays in z instead of being thrown away.
     pub fn shift(&mut self, e: &StateVec) {
         let r = &mut *self.r;
         for i in 0..N {
@@ -104,7 +101,7 @@ impl Srif {
             for j in i..N {
                 s += r[(i, j)] * e[j];
             }
-            r[(i, N)] = -s;
+            r[(i, N)] -= s;
         }
     }
 

@@ -33,9 +33,18 @@ impl<C: CameraModel> State<C> {
     }
 
     pub fn slot_of(&self, epoch: u32) -> Option<usize> {
-        let first = self.slots.first()?.epoch;
-        let i = epoch.checked_sub(first)? as usize;
-        (i < self.slots.len() && self.slots[i].epoch == epoch).then_some(i)
+        self.slots.iter().position(|s| s.epoch == epoch)
+    }
+
+    /// The slot of `first` when the m epochs from it are in consecutive slots.
+    pub fn slots_of(&self, first: u32, m: usize) -> Option<usize> {
+        let s0 = self.slot_of(first)?;
+        let ok = (0..m).all(|j| {
+            self.slots
+                .get(s0 + j)
+                .is_some_and(|s| s.epoch as usize == first as usize + j)
+        });
+        ok.then_some(s0)
     }
 
     /// x ← x ⊞ δ.

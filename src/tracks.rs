@@ -41,8 +41,10 @@ pub struct TrackCounts {
     pub subsampled: usize,
     /// Rows dropped because their track was just processed at full window length.
     pub split: usize,
-    /// Rows whose previous pixels continue a track another row already continued.
+    /// Rows sharing their previous or current pixels with another row (ambiguous).
     pub duplicate: usize,
+    /// Rows with non-finite pixels, or of an epoch not after the last one.
+    pub invalid: usize,
 }
 
 /// Fixed-capacity buffers, boxed so that the estimator stays small on the stack.
@@ -56,6 +58,8 @@ pub struct Tracks {
     retired_next: Buf<Key>,
     continued: Buf<bool>,
     selected: Buf<(u32, u32)>,
+    prev_keys: Buf<Key>,
+    cur_keys: Buf<Key>,
     last_epoch: Option<u32>,
 }
 
@@ -69,6 +73,8 @@ impl Default for Tracks {
             retired_next: Box::default(),
             continued: Box::default(),
             selected: Box::default(),
+            prev_keys: Box::default(),
+            cur_keys: Box::default(),
             last_epoch: None,
         }
     }
@@ -84,41 +90,64 @@ impl Tracks {
     /// epoch − 1 and those that reached WINDOW epochs now.
     pub fn advance(&mut self, epoch: u32, rows: &[Row]) -> TrackCounts {
         let mut counts = TrackCounts::default();
-        if self.last_epoch.is_some_and(|e| e + 1 != epoch) {
-            self.alive.clear(); // a gap: nothing can continue across it
+        self.finished.clear();
+        let gap = match self.last_epoch {
+            Some(last) if epoch <= last => {
+                counts.invalid = rows.len(); // out of order: nothing here can be placed
+                return counts;
+            }
+            Some(last) => last + 1 != epoch,
+            None => true,
+        };
+        if gap {
+            // nothing continues across a gap: what was alive is complete
+            self.finished
+                .extend(self.alive.iter().filter(|t| t.len >= 2).copied());
+            self.alive.clear();
             self.retired.clear();
         }
         self.last_epoch = Some(epoch);
         counts.subsampled = select(rows, &mut self.selected);
+        self.index_pixels(rows);
         self.alive.sort_unstable_by_key(Track::key);
         self.retired.sort_unstable();
         self.continued.clear();
         self.continued.resize(self.alive.len(), false).ok();
         self.next.clear();
-        self.finished.clear();
         self.retired_next.clear();
         for &(_, i) in self.selected.iter() {
             let row = &rows[i as usize];
-            let k = key(row.track, &row.prev);
-            let track = match self.alive.binary_search_by_key(&k, Track::key) {
-                Ok(t) if !self.continued[t] => {
+            if !row.cur.iter().chain(&row.prev).all(|x| x.is_finite()) {
+                counts.invalid += 1;
+                continue;
+            }
+            // a pixel claimed by two rows is an ambiguous match: use neither
+            let (kp, kc) = (key(row.track, &row.prev), key(row.track, &row.cur));
+            if count(&self.prev_keys, &kp) > 1 || count(&self.cur_keys, &kc) > 1 {
+                counts.duplicate += 1;
+                continue;
+            }
+            let track = match self.alive.binary_search_by_key(&kp, Track::key) {
+                Ok(t) => {
                     self.continued[t] = true;
                     let mut tr = self.alive[t];
                     tr.obs[tr.len] = row.cur;
                     tr.len += 1;
                     tr
                 }
-                Ok(_) => {
-                    counts.duplicate += 1;
-                    continue;
-                }
-                Err(_) if self.retired.binary_search(&k).is_ok() => {
+                Err(_) if self.retired.binary_search(&kp).is_ok() => {
                     counts.split += 1;
                     continue;
                 }
+                // after a gap epoch − 1 has no pose: the row seeds a track at this epoch
+                Err(_) if gap => Track {
+                    id: row.track,
+                    first_epoch: epoch,
+                    len: 1,
+                    obs: seed(&row.cur),
+                },
                 Err(_) => {
-                    let mut obs = [[0.0; 4]; WINDOW];
-                    obs[0] = row.prev;
+                    let mut obs = seed(&row.prev);
                     obs[1] = row.cur;
                     Track {
                         id: row.track,
@@ -136,7 +165,7 @@ impl Tracks {
             }
         }
         for (t, done) in self.alive.iter().zip(self.continued.iter()) {
-            if !done {
+            if !done && t.len >= 2 {
                 self.finished.push(*t).ok();
             }
         }
@@ -148,6 +177,30 @@ impl Tracks {
         core::mem::swap(&mut self.retired, &mut self.retired_next);
         counts
     }
+
+    /// Sorted keys of the selected rows' previous and current pixels.
+    fn index_pixels(&mut self, rows: &[Row]) {
+        self.prev_keys.clear();
+        self.cur_keys.clear();
+        for &(_, i) in self.selected.iter() {
+            let r = &rows[i as usize];
+            self.prev_keys.push(key(r.track, &r.prev)).ok();
+            self.cur_keys.push(key(r.track, &r.cur)).ok();
+        }
+        self.prev_keys.sort_unstable();
+        self.cur_keys.sort_unstable();
+    }
+}
+
+fn seed(px: &[f64; 4]) -> [[f64; 4]; WINDOW] {
+    let mut obs = [[0.0; 4]; WINDOW];
+    obs[0] = *px;
+    obs
+}
+
+/// Occurrences of `k` in the sorted `keys`.
+fn count(keys: &[Key], k: &Key) -> usize {
+    keys.partition_point(|x| x <= k) - keys.partition_point(|x| x < k)
 }
 
 /// Indices of at most MAX_ROWS rows, spread evenly over the image: rows are ranked
@@ -201,6 +254,7 @@ mod tests {
     #[test]
     fn chains_by_shared_pixels_and_hands_each_track_over_once() {
         let mut t = Tracks::default();
+        t.advance(0, &[]);
         t.advance(1, &[row(1, 1.0, 2.0, None), row(1, 10.0, 11.0, None)]);
         assert!(t.finished().is_empty());
         t.advance(2, &[row(2, 2.0, 3.0, None)]);
@@ -214,6 +268,7 @@ mod tests {
     #[test]
     fn long_tracks_split_at_the_window_without_reusing_pixels() {
         let mut t = Tracks::default();
+        t.advance(0, &[]);
         let mut n = 0;
         let mut split = 0;
         for e in 1..=(2 * WINDOW as u32 + 2) {
@@ -231,12 +286,60 @@ mod tests {
     #[test]
     fn ids_must_agree_too() {
         let mut t = Tracks::default();
+        t.advance(0, &[]);
         t.advance(1, &[row(1, 1.0, 2.0, Some(1))]);
         t.advance(2, &[row(2, 2.0, 3.0, Some(2))]);
         assert_eq!(
             t.finished().len(),
             1,
             "different id: a new track, the old one ends"
+        );
+    }
+
+    #[test]
+    fn ambiguous_pixels_are_used_by_no_row() {
+        let mut t = Tracks::default();
+        t.advance(0, &[]);
+        let c = t.advance(
+            1,
+            &[
+                row(1, 1.0, 2.0, None),
+                row(1, 1.0, 3.0, None),
+                row(1, 5.0, 2.0, None),
+                row(1, 7.0, 8.0, None),
+            ],
+        );
+        assert_eq!(c.duplicate, 3);
+        let c = t.advance(2, &[row(2, 8.0, 9.0, None), row(2, f64::NAN, 1.0, None)]);
+        assert_eq!(c.invalid, 1);
+        t.advance(3, &[]);
+        assert_eq!(t.finished().len(), 1);
+        assert_eq!(t.finished()[0].obs(), &[[7.0; 4], [8.0; 4], [9.0; 4]]);
+    }
+
+    #[test]
+    fn a_gap_hands_over_what_was_alive_and_seeds_new_tracks() {
+        let mut t = Tracks::default();
+        t.advance(0, &[]);
+        t.advance(1, &[row(1, 1.0, 2.0, None)]);
+        t.advance(3, &[row(3, 50.0, 60.0, None)]);
+        assert_eq!(
+            t.finished().len(),
+            1,
+            "the track of epochs 0–1 ends at the gap"
+        );
+        t.advance(4, &[row(4, 60.0, 70.0, None)]);
+        t.advance(5, &[]);
+        assert_eq!(
+            t.finished()[0].first_epoch,
+            3,
+            "epoch 2 has no pose: the new track starts at 3"
+        );
+        assert_eq!(t.finished()[0].obs(), &[[60.0; 4], [70.0; 4]]);
+        assert_eq!(
+            t.advance(5, &[row(5, 1.0, 2.0, None)]).invalid,
+            1,
+            "an epoch again is refused"
         );
     }
 

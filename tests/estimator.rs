@@ -204,3 +204,47 @@ fn finalised_poses_have_honest_covariances() {
         nees.len()
     );
 }
+
+/// Hostile input straight into the estimator API: NaN and huge pixels, duplicated rows,
+/// an epoch repeated, a gap, epoch 0 with rows, the last representable epoch. No panic,
+/// nothing non-finite in the state, and the run goes on.
+#[test]
+fn bad_rows_and_epochs_neither_panic_nor_poison() {
+    let (ds, truth) = simulate_with_truth(&small(61));
+    let mut est = srecal::estimator::Estimator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+    );
+    let junk = srecal::dataset::Row {
+        epoch: 0,
+        cur: [f64::NAN, 1e300, -5.0, 1.0],
+        prev: [1.0; 4],
+        track: None,
+    };
+    est.process(0, &[junk]);
+    for e in 1..ds.epochs.len() as u32 {
+        if e == 12 || e == 13 {
+            continue; // a gap
+        }
+        let mut rows = ds.rows_of(e).to_vec();
+        rows.push(junk);
+        rows.extend_from_slice(&ds.rows_of(e)[..5]); // duplicates
+        est.process(e, &rows);
+        if e == 7 {
+            est.process(7, &rows); // again
+            est.process(3, &rows); // out of order
+        }
+    }
+    est.process(u32::MAX, ds.rows_of(20));
+    let cov = est.calib_covariance();
+    assert!(cov.iter().all(|x| x.is_finite()));
+    let d = calib_diff(est.calibration(), &truth.stereo);
+    for i in 0..CALIB_DIM {
+        assert!(
+            (d[i] / cov[(i, i)].sqrt()).abs() < 4.0,
+            "{}: {:.2} σ",
+            CALIB_NAMES[i],
+            d[i] / cov[(i, i)].sqrt()
+        );
+    }
+}

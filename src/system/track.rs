@@ -1,0 +1,365 @@
+//! GPS/INS handling for step 2: every record converted to n (the NED tangent frame at the
+//! FIRST record, exact geodesy), attitude C_b^n = C_l^n · C_b^l (conventions "Attitude
+//! from a GPS/INS"), then interpolated to the camera epochs: positions by a cubic
+//! Hermite interpolant with finite-difference (Catmull–Rom) tangents, attitude by
+//! quaternion slerp. The interpolated solution carries the 1σ of its errors, propagated
+//! from the records' sigmas through the interpolation weights under the configured
+//! error model (white: Σ w², Gauss–Markov: Σ w_a w_b ρ_ab).
+
+use crate::dataset::GpsIns;
+use crate::geodesy::Tangent;
+use crate::so3;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+/// How the GPS/INS errors of one channel correlate in time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ErrorModel {
+    /// Independent from sample to sample.
+    White,
+    /// First-order Gauss–Markov with correlation time `tau_s` (stationary sigma = the
+    /// records' sd).
+    GaussMarkov { tau_s: f64 },
+}
+
+impl ErrorModel {
+    /// Correlation of one channel's error between two instants `dt` apart.
+    pub fn correlation(&self, dt: f64) -> f64 {
+        match *self {
+            ErrorModel::White => {
+                if dt.abs() < 1e-9 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            ErrorModel::GaussMarkov { tau_s } => (-dt.abs() / tau_s).exp(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackConfig {
+    /// `at` returns None inside an interval between records longer than this (s).
+    pub max_gap_s: f64,
+    /// 1σ used for records without sd columns: N, E, D (m), roll, pitch, heading (deg).
+    pub default_sd: [f64; 6],
+    /// Time correlation of the record errors, for the interpolated sigmas.
+    pub error_model: ErrorModel,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        TrackConfig {
+            max_gap_s: 0.25,
+            default_sd: [0.05, 0.05, 0.10, 0.05, 0.05, 0.20],
+            error_model: ErrorModel::White,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrackError {
+    Empty,
+    /// A non-finite value (or a non-positive / non-finite sd) in record `index`.
+    NonFinite { index: usize },
+    /// Record `index` is not later than the one before it.
+    NotIncreasing { index: usize },
+}
+
+impl std::fmt::Display for TrackError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrackError::Empty => write!(f, "no GPS/INS records"),
+            TrackError::NonFinite { index } => {
+                write!(f, "GPS/INS record {index}: non-finite value or invalid sd")
+            }
+            TrackError::NotIncreasing { index } => {
+                write!(f, "GPS/INS record {index}: time not increasing")
+            }
+        }
+    }
+}
+
+impl std::error::Error for TrackError {}
+
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    t: f64,
+    lat: f64,
+    lon: f64,
+    pos: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    roll: f64,
+    pitch: f64,
+    /// N, E, D (m), roll, pitch, heading (rad).
+    sd: [f64; 6],
+}
+
+/// The GPS/INS solution at one instant, in n.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NavSample {
+    pub t: f64,
+    /// C_b^n.
+    pub rot_bn: Matrix3<f64>,
+    /// X_b^n (m).
+    pub pos: Vector3<f64>,
+    /// C_l^n: the local level frame at this position → n (the position errors are NED
+    /// in l).
+    pub rot_ln: Matrix3<f64>,
+    /// Roll and pitch of C_b^l (rad), for the Euler-error Jacobian.
+    pub roll: f64,
+    pub pitch: f64,
+    /// 1σ of this (interpolated) solution's errors: N, E, D (m), roll, pitch, heading
+    /// (rad).
+    pub sigma: [f64; 6],
+}
+
+impl NavSample {
+    /// E with ε = E·(δroll, δpitch, δheading): small Euler-angle errors as the body-frame
+    /// rotation error of C_b = Ĉ_b·Exp(ε) (the ZYX body-rate matrix).
+    pub fn euler_error_jacobian(&self) -> Matrix3<f64> {
+        euler_rate_matrix(self.roll, self.pitch)
+    }
+}
+
+pub fn euler_rate_matrix(roll: f64, pitch: f64) -> Matrix3<f64> {
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    Matrix3::new(1.0, 0.0, -sp, 0.0, cr, sr * cp, 0.0, -sr, cr * cp)
+}
+
+/// C_b^l = Rz(heading) · Ry(pitch) · Rx(roll), radians.
+pub fn euler_to_dcm(roll: f64, pitch: f64, heading: f64) -> Matrix3<f64> {
+    so3::exp(&(Vector3::z() * heading))
+        * so3::exp(&(Vector3::y() * pitch))
+        * so3::exp(&(Vector3::x() * roll))
+}
+
+/// The GPS/INS records of a run, converted to n and ready for interpolation.
+#[derive(Clone, Debug)]
+pub struct GpsInsTrack {
+    tangent: Tangent,
+    nodes: Vec<Node>,
+    cfg: TrackConfig,
+}
+
+impl GpsInsTrack {
+    pub fn new(records: &[GpsIns]) -> Result<Self, TrackError> {
+        Self::with_config(records, TrackConfig::default())
+    }
+
+    pub fn with_config(records: &[GpsIns], cfg: TrackConfig) -> Result<Self, TrackError> {
+        let first = records.first().ok_or(TrackError::Empty)?;
+        let tangent = Tangent {
+            lat: first.lat_deg,
+            lon: first.lon_deg,
+            h: first.h_m,
+        };
+        let mut nodes = Vec::with_capacity(records.len());
+        for (index, r) in records.iter().enumerate() {
+            let vals = [
+                r.t,
+                r.lat_deg,
+                r.lon_deg,
+                r.h_m,
+                r.roll_deg,
+                r.pitch_deg,
+                r.heading_deg,
+            ];
+            let sd = r.sd.unwrap_or(cfg.default_sd);
+            if vals.iter().any(|x| !x.is_finite())
+                || sd.iter().any(|s| !(s.is_finite() && *s > 0.0))
+            {
+                return Err(TrackError::NonFinite { index });
+            }
+            if let Some(prev) = nodes.last().map(|n: &Node| n.t) {
+                if !(r.t > prev) {
+                    return Err(TrackError::NotIncreasing { index });
+                }
+            }
+            let (roll, pitch, heading) = (
+                r.roll_deg.to_radians(),
+                r.pitch_deg.to_radians(),
+                r.heading_deg.to_radians(),
+            );
+            let c_ln = tangent.rot_local_to_tangent(r.lat_deg, r.lon_deg);
+            let c_bn = c_ln * euler_to_dcm(roll, pitch, heading);
+            nodes.push(Node {
+                t: r.t,
+                lat: r.lat_deg,
+                lon: r.lon_deg,
+                pos: tangent.ned(r.lat_deg, r.lon_deg, r.h_m),
+                q: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_bn)),
+                roll,
+                pitch,
+                sd: [
+                    sd[0],
+                    sd[1],
+                    sd[2],
+                    sd[3].to_radians(),
+                    sd[4].to_radians(),
+                    sd[5].to_radians(),
+                ],
+            });
+        }
+        Ok(GpsInsTrack {
+            tangent,
+            nodes,
+            cfg,
+        })
+    }
+
+    /// n: the NED tangent frame at the first record.
+    pub fn tangent(&self) -> Tangent {
+        self.tangent
+    }
+
+    pub fn config(&self) -> &TrackConfig {
+        &self.cfg
+    }
+
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    /// First and last record time.
+    pub fn span(&self) -> (f64, f64) {
+        (self.nodes[0].t, self.nodes[self.nodes.len() - 1].t)
+    }
+
+    /// The solution at `t`; None outside the records or inside a gap longer than
+    /// `max_gap_s`.
+    pub fn at(&self, t: f64) -> Option<NavSample> {
+        let n = &self.nodes;
+        if !t.is_finite() || t < n[0].t || t > n[n.len() - 1].t {
+            return None;
+        }
+        if n.len() == 1 {
+            let a = &n[0];
+            return Some(self.sample(t, a.pos, a.q, a.lat, a.lon, a.roll, a.pitch, a.sd));
+        }
+        let i = (n.partition_point(|x| x.t <= t).max(1) - 1).min(n.len() - 2);
+        let (a, b) = (&n[i], &n[i + 1]);
+        let h = b.t - a.t;
+        if h > self.cfg.max_gap_s {
+            return None;
+        }
+        let u = ((t - a.t) / h).clamp(0.0, 1.0);
+        let gap_ok = |j: usize, k: usize| n[k].t - n[j].t <= self.cfg.max_gap_s;
+        // Hermite basis; tangents as weights over the nodes so that the interpolated
+        // value is Σ w_j p_j and its error variance follows from the weights.
+        let (u2, u3) = (u * u, u * u * u);
+        let h00 = 2.0 * u3 - 3.0 * u2 + 1.0;
+        let h10 = u3 - 2.0 * u2 + u;
+        let h01 = -2.0 * u3 + 3.0 * u2;
+        let h11 = u3 - u2;
+        // weights over nodes i−1, i, i+1, i+2
+        let mut w = [0.0; 4];
+        w[1] += h00;
+        w[2] += h01;
+        // m_i·h
+        if i >= 1 && gap_ok(i - 1, i) {
+            let d = h / (b.t - n[i - 1].t);
+            w[2] += h10 * d;
+            w[0] -= h10 * d;
+        } else {
+            w[2] += h10;
+            w[1] -= h10;
+        }
+        // m_{i+1}·h
+        if i + 2 < n.len() && gap_ok(i + 1, i + 2) {
+            let d = h / (n[i + 2].t - a.t);
+            w[3] += h11 * d;
+            w[1] -= h11 * d;
+        } else {
+            w[2] += h11;
+            w[1] -= h11;
+        }
+        let idx = |k: usize| -> Option<usize> {
+            let j = i as isize - 1 + k as isize;
+            (j >= 0 && (j as usize) < n.len()).then_some(j as usize)
+        };
+        let mut pos = Vector3::zeros();
+        let mut sd = [0.0; 6];
+        for k in 0..4 {
+            if w[k] != 0.0 {
+                pos += n[idx(k).expect("weights only on existing nodes")].pos * w[k];
+            }
+        }
+        let model = self.cfg.error_model;
+        for c in 0..3 {
+            let mut var = 0.0;
+            for ka in 0..4 {
+                let Some(ja) = idx(ka).filter(|_| w[ka] != 0.0) else {
+                    continue;
+                };
+                for kb in 0..4 {
+                    let Some(jb) = idx(kb).filter(|_| w[kb] != 0.0) else {
+                        continue;
+                    };
+                    var += w[ka]
+                        * w[kb]
+                        * n[ja].sd[c]
+                        * n[jb].sd[c]
+                        * model.correlation(n[ja].t - n[jb].t);
+                }
+            }
+            sd[c] = var.max(0.0).sqrt();
+        }
+        let rho = model.correlation(h);
+        for c in 3..6 {
+            let (sa, sb) = (a.sd[c], b.sd[c]);
+            let var = (1.0 - u).powi(2) * sa * sa + u * u * sb * sb + 2.0 * u * (1.0 - u) * rho * sa * sb;
+            sd[c] = var.max(0.0).sqrt();
+        }
+        let qb = if a.q.coords.dot(&b.q.coords) < 0.0 {
+            UnitQuaternion::new_unchecked(-b.q.into_inner())
+        } else {
+            b.q
+        };
+        let q = a.q.try_slerp(&qb, u, 1e-12).unwrap_or(if u < 0.5 { a.q } else { qb });
+        let mut dlon = b.lon - a.lon;
+        if dlon > 180.0 {
+            dlon -= 360.0;
+        } else if dlon < -180.0 {
+            dlon += 360.0;
+        }
+        Some(self.sample(
+            t,
+            pos,
+            q,
+            a.lat + u * (b.lat - a.lat),
+            a.lon + u * dlon,
+            a.roll + u * (b.roll - a.roll),
+            a.pitch + u * (b.pitch - a.pitch),
+            sd,
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn sample(
+        &self,
+        t: f64,
+        pos: Vector3<f64>,
+        q: UnitQuaternion<f64>,
+        lat: f64,
+        lon: f64,
+        roll: f64,
+        pitch: f64,
+        sigma: [f64; 6],
+    ) -> NavSample {
+        NavSample {
+            t,
+            rot_bn: q.to_rotation_matrix().into_inner(),
+            pos,
+            rot_ln: self.tangent.rot_local_to_tangent(lat, lon),
+            roll,
+            pitch,
+            sigma,
+        }
+    }
+}
