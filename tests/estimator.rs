@@ -248,3 +248,38 @@ fn bad_rows_and_epochs_neither_panic_nor_poison() {
         );
     }
 }
+
+/// At 20 Hz a landmark stays in view for longer than the window: tracks are processed at
+/// full window length and split, poses carry information before they are re-initialised.
+#[test]
+fn long_tracks_split_at_the_window() {
+    let (ds, truth) = simulate_with_truth(&SimOptions {
+        rate_hz: 20.0,
+        epochs: 60,
+        ..small(71)
+    });
+    let out = calibrate(
+        &ds,
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+        |_| {},
+    );
+    assert!(
+        out.reports
+            .iter()
+            .map(|r| r.stats.tracks.split)
+            .sum::<usize>()
+            > 50,
+        "no track reached the window"
+    );
+    let cov = out.estimator.calib_covariance();
+    let d = calib_diff(out.estimator.calibration(), &truth.stereo);
+    for i in 0..CALIB_DIM {
+        assert!(
+            (d[i] / cov[(i, i)].sqrt()).abs() < 3.5,
+            "{}: {:.2} σ",
+            CALIB_NAMES[i],
+            d[i] / cov[(i, i)].sqrt()
+        );
+    }
+}
