@@ -13,7 +13,7 @@ use crate::motion;
 use crate::pose::Pose;
 use crate::reprojection::{Columns, Geometry, Reject, project_out, residuals, triangulate_from};
 use crate::so3;
-use crate::sre::{LOCAL, sre_rows};
+use crate::sre::{LOCAL, Pixels, gauss_helmert_rows};
 use crate::srif::{Block, MAX_ROWS, Srif, StateVec};
 use crate::state::{Slot, State};
 use crate::tracks::{MAX_ROWS as MAX_EPOCH_ROWS, TrackCounts, Tracks};
@@ -116,6 +116,9 @@ struct Scratch {
     status: Box<[Option<Reject>]>,
     sre: Box<[SMatrix<f64, 2, { LOCAL + 1 }>]>,
     ratio: Box<[f64]>,
+    /// Paper mode: adjusted pixels and curvature bias of each correspondence (per epoch).
+    zhat: Box<[Pixels]>,
+    curvature: Box<[Option<nalgebra::Vector2<f64>>]>,
     acc: Accumulator,
 }
 
@@ -158,6 +161,8 @@ impl<C: CameraModel> Estimator<C> {
             status: buffer(None),
             sre: buffer(SMatrix::zeros()),
             ratio: buffer(0.0),
+            zhat: buffer([0.0; 8]),
+            curvature: buffer(None),
             acc: Accumulator::default(),
         });
         Estimator {
@@ -575,12 +580,20 @@ impl<C: CameraModel> Estimator<C> {
         let mut nr = 0;
         for (i, r) in rows.iter().enumerate() {
             st.measurements += 1;
-            self.scratch.status[i] = match sre_rows(
+            let z: Pixels = core::array::from_fn(|j| if j < 4 { r.cur[j] } else { r.prev[j - 4] });
+            if first {
+                // each epoch starts from the observations, projects twice, then follows
+                self.scratch.zhat[i] = z;
+                self.scratch.curvature[i] = None;
+            }
+            self.scratch.status[i] = match gauss_helmert_rows(
                 &self.state.cal,
                 &prev.pose,
                 &cur.pose,
-                &r.cur,
-                &r.prev,
+                &z,
+                &mut self.scratch.zhat[i],
+                if first { 2 } else { 0 },
+                &mut self.scratch.curvature[i],
                 self.cfg.pixel_sigma,
                 &self.cfg.geometry,
             ) {

@@ -24,4 +24,5 @@ pub mod so3;
 pub mod sre;
 pub mod srif;
 pub mod state;
+pub mod system;
 pub mod tracks;

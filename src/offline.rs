@@ -84,12 +84,10 @@ pub fn config(ds: &Dataset, mode: Mode, prior: &PriorSigmas) -> Config {
         prior.internal(ds.info.left.f0, ds.info.right.f0),
     );
     if mode == Mode::Paper {
-        // below ~1° of parallax the SRE's first-order whitening misjudges the rows (χ²
-        // tails 5× too heavy at 0.5 px on the paper preset); above it they are nominal
-        c.geometry.min_parallax = 1f64.to_radians();
-        // one epoch of SREs does not pin the calibration down, and an unrestricted step
-        // lands in the wrong minima the SRE cost has at 0.5 px (measured from the truth)
-        c.max_step_sigmas = 1.0;
+        // With the proper Gauss–Helmert linearisation a parallax gate only adds a
+        // selection bias (it is tested on noisy pixels) and a trust region only slows
+        // the approach from the nominal start; the depth and χ² gates stay.
+        c.geometry.min_parallax = 0.0;
     }
     c
 }

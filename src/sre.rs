@@ -205,3 +205,105 @@ pub fn sre_rows<C: CameraModel>(
         b: bm,
     })
 }
+
+/// The 8 pixels of a correspondence: current (ul, vl, ur, vr) then previous.
+pub type Pixels = [f64; 8];
+
+fn split(z: &Pixels) -> ([f64; 4], [f64; 4]) {
+    (
+        core::array::from_fn(|j| z[j]),
+        core::array::from_fn(|j| z[4 + j]),
+    )
+}
+
+/// A proper Gauss–Helmert linearisation of one correspondence at 0.5 px noise: h and B
+/// are evaluated at the adjusted pixels ẑ (the foot point z − Σ Bᵀ (B Σ Bᵀ)⁻¹ w, moved
+/// `projections` times towards the current estimate), the misclosure is
+/// w = h(x, ẑ) + B (z − ẑ), and the second-order bias ½σ²·tr(P_T ∇²_z h) of that
+/// estimator (P_T: the tangent space of h = 0) is subtracted. Linearising at the
+/// observed pixels instead correlates the Jacobians with the noise, which at this noise
+/// level drags the calibration tens of pixels off. `curvature` caches the bias term
+/// (it changes little within an epoch): computed when `None`.
+#[allow(clippy::too_many_arguments)]
+pub fn gauss_helmert_rows<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    prev: &Pose,
+    cur: &Pose,
+    z: &Pixels,
+    zhat: &mut Pixels,
+    projections: usize,
+    curvature: &mut Option<Vector2<f64>>,
+    sigma: f64,
+    geo: &Geometry,
+) -> Result<SreRows, Reject> {
+    for it in 0..=projections {
+        let (zc, zp) = split(zhat);
+        let mut s = sre_rows(cal, prev, cur, &zc, &zp, sigma, geo)?;
+        let dz = nalgebra::SVector::<f64, 8>::from_fn(|j, _| z[j] - zhat[j]);
+        let w = s.h + s.b * dz;
+        let sz: Matrix2<f64> = s.b * s.b.transpose() * (sigma * sigma);
+        let l_inv = Cholesky::new(sz)
+            .and_then(|c| c.l().try_inverse())
+            .ok_or(Reject::Triangulation)?;
+        let v = -(s.b.transpose() * (l_inv.transpose() * (l_inv * w))) * (sigma * sigma);
+        let foot: Pixels = core::array::from_fn(|j| z[j] + v[j]);
+        if it < projections {
+            *zhat = foot;
+            continue;
+        }
+        if curvature.is_none() {
+            *curvature = Some(curvature_bias(cal, prev, cur, zhat, &s.b, sigma)?);
+        }
+        let wc = w - curvature.unwrap_or_default();
+        s.rows
+            .fixed_view_mut::<2, LOCAL>(0, 0)
+            .copy_from(&(l_inv * s.j));
+        s.rows.set_column(LOCAL, &(-(l_inv * wc)));
+        s.chi2 = (l_inv * wc).norm_squared();
+        s.h = wc;
+        *zhat = foot;
+        if !s.chi2.is_finite() {
+            return Err(Reject::Triangulation);
+        }
+        return Ok(s);
+    }
+    Err(Reject::Triangulation)
+}
+
+/// ½σ²·tr(P_T ∇²_z h) by central second differences: the trace over all 8 pixel axes
+/// minus that over the 2 directions normal to h = 0 (the rows of B).
+fn curvature_bias<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    prev: &Pose,
+    cur: &Pose,
+    z: &Pixels,
+    b: &SMatrix<f64, 2, 8>,
+    sigma: f64,
+) -> Result<Vector2<f64>, Reject> {
+    let open = Geometry {
+        min_parallax: 0.0,
+        min_depth: f64::MIN,
+        max_depth: f64::MAX,
+        max_rel_sigma: f64::MAX,
+    };
+    let h = |zz: &Pixels| -> Result<Vector2<f64>, Reject> {
+        let (c, p) = split(zz);
+        Ok(sre_rows(cal, prev, cur, &c, &p, sigma, &open)?.h)
+    };
+    let h0 = h(z)?;
+    let e = 0.05; // px: well inside the curvature scale, well above rounding
+    let second = |dir: &dyn Fn(usize) -> f64| -> Result<Vector2<f64>, Reject> {
+        let zp: Pixels = core::array::from_fn(|i| z[i] + e * dir(i));
+        let zm: Pixels = core::array::from_fn(|i| z[i] - e * dir(i));
+        Ok((h(&zp)? - h0 * 2.0 + h(&zm)?) / (e * e))
+    };
+    let mut trace = Vector2::zeros();
+    for j in 0..8 {
+        trace += second(&|i| if i == j { 1.0 } else { 0.0 })?;
+    }
+    let q = b.transpose().qr().q();
+    for j in 0..2 {
+        trace -= second(&|i| q[(i, j)])?;
+    }
+    Ok(trace * (0.5 * sigma * sigma))
+}

@@ -59,13 +59,18 @@ pub fn procrustes(pairs: &[VectorPair]) -> Option<HandEye> {
     let mut info = Matrix3::zeros();
     for p in pairs {
         if p.weight > 0.0 && p.weight.is_finite() {
-            info += (Matrix3::identity() * p.camera.norm_squared() - p.camera * p.camera.transpose())
+            info += (Matrix3::identity() * p.camera.norm_squared()
+                - p.camera * p.camera.transpose())
                 * p.weight;
         }
     }
     let eig = SymmetricEigen::new(info);
     let min = eig.eigenvalues.min();
-    let worst = if min > 0.0 { 1.0 / min.sqrt() } else { f64::INFINITY };
+    let worst = if min > 0.0 {
+        1.0 / min.sqrt()
+    } else {
+        f64::INFINITY
+    };
     Some(HandEye {
         rot_cb: x,
         information: info,
@@ -130,6 +135,5 @@ pub fn scale_and_lever_arm(
         }
     }
     let x = n.cholesky()?.solve(&g);
-    (x[0] > 0.0 && x.iter().all(|v| v.is_finite()))
-        .then(|| (x[0], Vector3::new(x[1], x[2], x[3])))
+    (x[0] > 0.0 && x.iter().all(|v| v.is_finite())).then(|| (x[0], Vector3::new(x[1], x[2], x[3])))
 }

@@ -61,9 +61,13 @@ impl Default for TrackConfig {
 pub enum TrackError {
     Empty,
     /// A non-finite value (or a non-positive / non-finite sd) in record `index`.
-    NonFinite { index: usize },
+    NonFinite {
+        index: usize,
+    },
     /// Record `index` is not later than the one before it.
-    NotIncreasing { index: usize },
+    NotIncreasing {
+        index: usize,
+    },
 }
 
 impl std::fmt::Display for TrackError {
@@ -91,6 +95,7 @@ struct Node {
     q: UnitQuaternion<f64>,
     roll: f64,
     pitch: f64,
+    heading: f64,
     /// N, E, D (m), roll, pitch, heading (rad).
     sd: [f64; 6],
 }
@@ -110,8 +115,13 @@ pub struct NavSample {
     pub roll: f64,
     pub pitch: f64,
     /// 1σ of this (interpolated) solution's errors: N, E, D (m), roll, pitch, heading
-    /// (rad).
+    /// (rad), including `sigma_interp`.
     pub sigma: [f64; 6],
+    /// The part of `sigma` that is an allowance for the interpolation error itself
+    /// (independent of the records' errors): u(1−u)·|Δ²| of the attitude channels where
+    /// their second difference around the interval exceeds its noise (a kink in the
+    /// angular rate between the samples, which slerp cannot follow).
+    pub sigma_interp: [f64; 6],
 }
 
 impl NavSample {
@@ -192,6 +202,7 @@ impl GpsInsTrack {
                 q: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_bn)),
                 roll,
                 pitch,
+                heading,
                 sd: [
                     sd[0],
                     sd[1],
@@ -240,7 +251,7 @@ impl GpsInsTrack {
         }
         if n.len() == 1 {
             let a = &n[0];
-            return Some(self.sample(t, a.pos, a.q, a.lat, a.lon, a.roll, a.pitch, a.sd));
+            return Some(self.sample(t, a.pos, a.q, a.lat, a.lon, a.roll, a.pitch, a.sd, [0.0; 6]));
         }
         let i = (n.partition_point(|x| x.t <= t).max(1) - 1).min(n.len() - 2);
         let (a, b) = (&n[i], &n[i + 1]);
@@ -311,17 +322,34 @@ impl GpsInsTrack {
             sd[c] = var.max(0.0).sqrt();
         }
         let rho = model.correlation(h);
+        let mut interp = [0.0; 6];
+        let around = i >= 1 && i + 2 < n.len() && gap_ok(i - 1, i) && gap_ok(i + 1, i + 2);
         for c in 3..6 {
             let (sa, sb) = (a.sd[c], b.sd[c]);
-            let var = (1.0 - u).powi(2) * sa * sa + u * u * sb * sb + 2.0 * u * (1.0 - u) * rho * sa * sb;
-            sd[c] = var.max(0.0).sqrt();
+            let var =
+                (1.0 - u).powi(2) * sa * sa + u * u * sb * sb + 2.0 * u * (1.0 - u) * rho * sa * sb;
+            if around {
+                let ang = |x: &Node| match c {
+                    3 => x.roll,
+                    4 => x.pitch,
+                    _ => x.heading,
+                };
+                let diff = |p: &Node, q: &Node| wrap_pi(ang(q) - ang(p));
+                let d2 = diff(&n[i + 1], &n[i + 2]) - diff(&n[i - 1], a);
+                let noise =
+                    (n[i - 1].sd[c].powi(2) + sa * sa + sb * sb + n[i + 2].sd[c].powi(2)).sqrt();
+                interp[c] = u * (1.0 - u) * (d2.abs() - 3.0 * noise).max(0.0);
+            }
+            sd[c] = (var.max(0.0) + interp[c] * interp[c]).sqrt();
         }
         let qb = if a.q.coords.dot(&b.q.coords) < 0.0 {
             UnitQuaternion::new_unchecked(-b.q.into_inner())
         } else {
             b.q
         };
-        let q = a.q.try_slerp(&qb, u, 1e-12).unwrap_or(if u < 0.5 { a.q } else { qb });
+        let q =
+            a.q.try_slerp(&qb, u, 1e-12)
+                .unwrap_or(if u < 0.5 { a.q } else { qb });
         let mut dlon = b.lon - a.lon;
         if dlon > 180.0 {
             dlon -= 360.0;
@@ -337,6 +365,7 @@ impl GpsInsTrack {
             a.roll + u * (b.roll - a.roll),
             a.pitch + u * (b.pitch - a.pitch),
             sd,
+            interp,
         ))
     }
 
@@ -351,6 +380,7 @@ impl GpsInsTrack {
         roll: f64,
         pitch: f64,
         sigma: [f64; 6],
+        sigma_interp: [f64; 6],
     ) -> NavSample {
         NavSample {
             t,
@@ -360,6 +390,12 @@ impl GpsInsTrack {
             roll,
             pitch,
             sigma,
+            sigma_interp,
         }
     }
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if w.is_finite() { w } else { a }
 }
