@@ -54,6 +54,11 @@
 //!   approximation has little weight; non-overlapping pairs would throw away half the
 //!   data to remove it.
 //!
+//!   Configure the same [`ErrorModel`] in [`TrackConfig`] (interpolated sigmas) and
+//!   [`SystemConfig`] (transitions). The track's interpolation allowance (a kink of the
+//!   angular rate between records, e.g. a kinematic path entering an arc) is independent
+//!   of the records' errors and enters as measurement noise of the pairs using it.
+//!
 //! ## Observability
 //! Per parameter the marginal 1σ is compared with its prior 1σ; below
 //! `observed_ratio`·prior it is observed. An unobserved parameter is held at its prior

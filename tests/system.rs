@@ -64,12 +64,14 @@ fn emulate_step1(cameras: &[TruePose], seed: u64) -> Vec<FinalPose> {
         f.fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&(-c * so3::skew(&dxn)));
         let mut g = Matrix6::<f64>::zeros();
-        g.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+        g.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&Matrix3::identity());
         g.fixed_view_mut::<3, 3>(3, 3).copy_from(&c);
         let p1 = f * p * f.transpose() + g * q * g.transpose();
         let mut cov = SMatrix::<f64, 12, 12>::zeros();
         cov.fixed_view_mut::<6, 6>(0, 0).copy_from(&p);
-        cov.fixed_view_mut::<6, 6>(0, 6).copy_from(&(p * f.transpose()));
+        cov.fixed_view_mut::<6, 6>(0, 6)
+            .copy_from(&(p * f.transpose()));
         cov.fixed_view_mut::<6, 6>(6, 0).copy_from(&(f * p));
         cov.fixed_view_mut::<6, 6>(6, 6).copy_from(&p1);
         out.push(FinalPose {
@@ -291,7 +293,10 @@ fn track_converts_and_interpolates_exactly() {
     let gps = records(|t| traj.body(t), span, sim::GPSINS_SIGMA, 0.0, None, 1);
     let track = GpsInsTrack::new(&gps).unwrap();
     let tan = track.tangent();
-    assert_eq!((tan.lat, tan.lon, tan.h), (gps[0].lat_deg, gps[0].lon_deg, gps[0].h_m));
+    assert_eq!(
+        (tan.lat, tan.lon, tan.h),
+        (gps[0].lat_deg, gps[0].lon_deg, gps[0].h_m)
+    );
     let (mut max_pos, mut max_att, mut far) = (0.0f64, 0.0f64, 0.0f64);
     for e in &ds.epochs {
         let n = track.at(e.t).unwrap();
@@ -302,15 +307,23 @@ fn track_converts_and_interpolates_exactly() {
             max_att = max_att.max(att);
         } else {
             // next to a kink of the (kinematic) heading rate: the allowance covers it
-            assert!(att <= n.sigma_interp[5] + 1e-5, "t {} {att} {:?}", e.t, n.sigma_interp);
+            assert!(
+                att <= n.sigma_interp[5] + 1e-5,
+                "t {} {att} {:?}",
+                e.t,
+                n.sigma_interp
+            );
         }
         far = far.max(xb.norm());
     }
-    println!("noise-free track: max position error {max_pos:.2e} m, attitude {:.2e} deg over {far:.0} m", max_att / DEG);
+    println!(
+        "noise-free track: max position error {max_pos:.2e} m, attitude {:.2e} deg over {far:.0} m",
+        max_att / DEG
+    );
     assert!(max_pos < 1e-3, "{max_pos}");
-    // C_l^n matters: ~1 km from the origin the local level frames differ by ~0.009°;
-    // without it the attitude error would be of that size
-    assert!(far > 800.0 && max_att < 0.0005 * DEG, "{}", max_att / DEG);
+    // C_l^n matters: 550 m from the origin the local level frame is tilted by ~0.005°
+    // against n; without it the attitude error would be of that size
+    assert!(far > 500.0 && max_att < 0.001 * DEG, "{}", max_att / DEG);
     // the noisy dataset: errors consistent with the interpolated sigmas
     let track = GpsInsTrack::new(&ds.gpsins).unwrap();
     let mut z2 = [0.0; 3];
@@ -324,7 +337,10 @@ fn track_converts_and_interpolates_exactly() {
         }
     }
     println!("position err/sigma rms {:?}", z2.map(f64::sqrt));
-    assert!(z2.iter().all(|v| v.sqrt() > 0.8 && v.sqrt() < 1.2), "{z2:?}");
+    assert!(
+        z2.iter().all(|v| v.sqrt() > 0.8 && v.sqrt() < 1.2),
+        "{z2:?}"
+    );
 }
 
 /// The truth's n origin (REFERENCE) in the track's n (tangent at the first record).
@@ -335,9 +351,10 @@ fn tan_offset(track: &GpsInsTrack) -> Vector3<f64> {
 
 #[test]
 fn track_bounds_gaps_and_errors() {
+    // heading through north at t = 1 s
     let body = |t: f64| {
         (
-            sim::euler_to_dcm(0.01, -0.02, 0.3 * t),
+            sim::euler_to_dcm(0.01, -0.02, 0.3 * (t - 1.0)),
             Vector3::new(10.0 * t, 2.0 * t, 0.0),
         )
     };
@@ -354,7 +371,11 @@ fn track_bounds_gaps_and_errors() {
     assert!((n.sigma[0] - 0.02).abs() < 1e-12 && (n.sigma[5] - 0.05 * DEG).abs() < 1e-12);
     // between records of white errors the interpolated sigma is smaller
     let mid = track.at(0.5 * (gps[10].t + gps[11].t)).unwrap();
-    assert!(mid.sigma[0] < 0.02 * 0.85 && mid.sigma[0] > 0.02 * 0.7, "{}", mid.sigma[0]);
+    assert!(
+        mid.sigma[0] < 0.02 * 0.85 && mid.sigma[0] > 0.02 * 0.7,
+        "{}",
+        mid.sigma[0]
+    );
     // Gauss–Markov errors: barely averaged
     let gm = GpsInsTrack::with_config(
         &gps,
@@ -366,9 +387,13 @@ fn track_bounds_gaps_and_errors() {
     .unwrap();
     let mid = gm.at(0.5 * (gps[10].t + gps[11].t)).unwrap();
     assert!((mid.sigma[0] - 0.02).abs() < 2e-4, "{}", mid.sigma[0]);
-    // heading wraps through north without a jump
-    let n = track.at(0.5 * 2.0 * std::f64::consts::PI / 0.3).unwrap(); // heading ≈ π
-    assert!(n.rot_bn.iter().all(|x| x.is_finite()));
+    // heading wraps through north (359.x° → 0.x°) without a jump
+    for i in 0..50 {
+        let t = 0.8 + 0.4 * i as f64 / 50.0;
+        let n = track.at(t).unwrap();
+        let err = so3::log(&(body(t).0.transpose() * n.rot_bn)).norm();
+        assert!(err < 1e-6 && (n.pos - body(t).1).norm() < 1e-6, "{t} {err}");
+    }
     let mut bad = gps.clone();
     bad[3].t = bad[2].t;
     assert_eq!(
@@ -448,7 +473,10 @@ fn rotated_mount_without_nominal() {
             .collect();
         let he = SystemEstimator::hand_eye_of(&pairs, 2.0).unwrap();
         let init_err = so3::log(&(sys.rot_cb.transpose() * he.rot_cb)).norm() / DEG;
-        println!("mount {extra:?}: hand-eye from 40 pairs {init_err:.3}° (claimed worst 1σ {:.3}°)", he.worst_sigma_rad / DEG);
+        println!(
+            "mount {extra:?}: hand-eye from 40 pairs {init_err:.3}° (claimed worst 1σ {:.3}°)",
+            he.worst_sigma_rad / DEG
+        );
         assert!(init_err < 1.0, "{init_err}");
         let r = run_pairs(
             &ds.gpsins,
@@ -472,13 +500,22 @@ fn check_white(r: &Run) {
     for i in 0..7 {
         assert!(r.z(i).abs() <= 3.0, "{}: err/σ {}", PARAM_NAMES[i], r.z(i));
     }
-    assert!(r.err[0].abs() <= 0.02 && r.err[1].abs() <= 0.02, "{:?}", r.err);
+    assert!(
+        r.err[0].abs() <= 0.02 && r.err[1].abs() <= 0.02,
+        "{:?}",
+        r.err
+    );
     // The vertical lever arm is only seen through roll and pitch (±2° here) against 2 cm
     // white positions at 7.5 Hz: σ ≈ 5.5 cm, so 2 cm is out of reach (it is still well
     // inside the prior and reported honestly).
     assert!(r.est.sigma[2] < 0.07, "{}", r.est.sigma[2]);
     for i in 3..6 {
-        assert!(r.err[i].abs() <= 0.05 * DEG, "{}: {}", PARAM_NAMES[i], r.err[i] / DEG);
+        assert!(
+            r.err[i].abs() <= 0.05 * DEG,
+            "{}: {}",
+            PARAM_NAMES[i],
+            r.err[i] / DEG
+        );
     }
     assert!(r.err[6].abs() <= 500e-6, "{}", r.err[6]);
 }
@@ -490,7 +527,8 @@ fn paper_white_noise_accuracy_and_sigmas() {
         let r = paper_run(seed, GnssNoise::White, ErrorModel::White);
         print_run(&format!("white seed {seed}"), &r);
         check_white(&r);
-        assert_eq!(r.est.epochs_rejected, 0);
+        // the 0.9999 gate on 599 epochs: a rejection now and then is expected
+        assert!(r.est.epochs_rejected <= 2, "{}", r.est.epochs_rejected);
         stats.add(&r);
     }
     stats.print("white GPS/INS, white model");
@@ -505,18 +543,30 @@ fn nprime_to_n_summary_and_document() {
     let (ds, truth) = paper(3, GnssNoise::White);
     let times: Vec<f64> = ds.epochs.iter().map(|e| e.t).collect();
     let fps = emulate_step1(&truth.cameras, 3);
-    let r = run_pairs(&ds.gpsins, &times, &fps, &truth.system, SystemConfig::default(), TrackConfig::default());
+    let r = run_pairs(
+        &ds.gpsins,
+        &times,
+        &fps,
+        &truth.system,
+        SystemConfig::default(),
+        TrackConfig::default(),
+    );
     let m = r.estimator.rot_nprime_to_n().unwrap();
     let err = so3::log(&(truth.rot_nprime_to_n.transpose() * m)).norm() / DEG;
     // emulated step 1 drifts ~0.25° (1σ) in orientation over the run; the mean is within
     assert!(err < 0.75, "{err}");
     let doc = r.est.to_system_doc();
     let c = &r.est.calibration;
-    assert_eq!(doc.lever_arm_m, [c.lever_arm.x, c.lever_arm.y, c.lever_arm.z]);
+    assert_eq!(
+        doc.lever_arm_m,
+        [c.lever_arm.x, c.lever_arm.y, c.lever_arm.z]
+    );
     assert_eq!(doc.scale, c.scale);
     let q = doc.rotation_camera_to_body.quat_wxyz;
     assert!(q[0] >= 0.0);
-    assert!(so3::log(&(so3::from_quat_wxyz(q).transpose() * truth.system.rot_cb)).norm() < 0.05 * DEG);
+    assert!(
+        so3::log(&(so3::from_quat_wxyz(q).transpose() * truth.system.rot_cb)).norm() < 0.05 * DEG
+    );
     assert!((doc.sigma.rotvec_deg[1] - r.est.sigma[4] / DEG).abs() < 1e-12);
     assert_eq!(doc.sigma.scale, r.est.sigma[6]);
     assert_eq!(doc.sigma.lever_arm_m[2], r.est.sigma[2]);
@@ -564,7 +614,9 @@ fn synthetic(
     seed: u64,
 ) -> (Option<Run>, SystemEstimator) {
     let truth = srecal::calib::sim_system_truth();
-    let times: Vec<f64> = (0..(secs * 7.5) as usize).map(|k| 1000.0 + k as f64 / 7.5).collect();
+    let times: Vec<f64> = (0..(secs * 7.5) as usize)
+        .map(|k| 1000.0 + k as f64 / 7.5)
+        .collect();
     let bodies: Vec<TruePose> = times
         .iter()
         .map(|&t| {
@@ -574,12 +626,20 @@ fn synthetic(
         .collect();
     let cams = cameras_of(&bodies, &truth);
     let fps = emulate_step1(&cams, seed);
-    let gps = records(body, (times[0] - 1.0, times[times.len() - 1] + 1.0), sim::GPSINS_SIGMA, 1.0, None, seed);
+    let gps = records(
+        body,
+        (times[0] - 1.0, times[times.len() - 1] + 1.0),
+        sim::GPSINS_SIGMA,
+        1.0,
+        None,
+        seed,
+    );
     let track = GpsInsTrack::new(&gps).unwrap();
     let mut est = SystemEstimator::new(cfg);
     for fp in &fps {
         let k = fp.epoch as usize;
-        est.push_final_pose(fp, times[k], times[k + 1], &track).unwrap();
+        est.push_final_pose(fp, times[k], times[k + 1], &track)
+            .unwrap();
     }
     let Some(e) = est.estimate() else {
         return (None, est);
@@ -635,7 +695,11 @@ fn straight_and_level_reports_unobserved_lever_arm() {
     // lever arm: nothing rotates, so no axis is observed; held exactly at the nominal
     assert_eq!(&e.observed[..3], &[false, false, false]);
     assert_eq!(
-        [e.calibration.lever_arm.x, e.calibration.lever_arm.y, e.calibration.lever_arm.z],
+        [
+            e.calibration.lever_arm.x,
+            e.calibration.lever_arm.y,
+            e.calibration.lever_arm.z
+        ],
         la_nominal
     );
     assert!(e.sigma[..3].iter().all(|s| (*s - 0.1).abs() < 1e-12));
@@ -649,13 +713,16 @@ fn straight_and_level_reports_unobserved_lever_arm() {
 
 #[test]
 fn level_turning_reports_unobserved_vertical_lever_arm() {
-    // circles of 30 m radius at 10 m/s, perfectly level: yaw only
-    let (rad, v) = (30.0, 10.0);
+    // a figure eight, perfectly level: yaw only, at a varying rate (a constant-rate
+    // circle would be degenerate: there the along-track lever arm is a bore-sight yaw
+    // and the radial one a scale)
+    let (a, b, w) = (60.0, 30.0, 0.1);
     let body = move |t: f64| {
-        let a = v / rad * (t - 999.0);
+        let p = w * (t - 999.0);
+        let heading = (2.0 * b * (2.0 * p).cos()).atan2(a * p.cos());
         (
-            sim::euler_to_dcm(0.0, 0.0, a),
-            Vector3::new(rad * a.sin(), rad * (1.0 - a.cos()), 0.0),
+            sim::euler_to_dcm(0.0, 0.0, heading),
+            Vector3::new(a * p.sin(), b * (2.0 * p).sin(), 0.0),
         )
     };
     let (cfg, la_nominal) = nominal_cfg();

@@ -438,8 +438,9 @@ fn constrained_solve(
 /// ends and of δp about the estimate:
 /// - rotation, relative (hand-eye) form: Log(B̂ᵀ Xᵀ C_b,0ᵀ C_b,1 X) = −v_θ;
 /// - position, Eq. 11 with C_n'^n = C_b,0 X C_c,0ᵀ (Eq. 10 at t0):
-///   s·C_b,0 X ΔX̂^c − (C_b,1 − C_b,0)·la − (X_b,1 − X_b,0) = s·C_b,0 X v_X,
-/// with C_b = C̃_b·Exp(−E a) and X_b = X̃_b − C_l^n n the true GPS/INS quantities.
+///   s·C_b,0 X ΔX̂^c − (C_b,1 − C_b,0)·la − (X_b,1 − X_b,0) = s·C_b,0 X v_X.
+///
+/// C_b = C̃_b·Exp(−E a) and X_b = X̃_b − C_l^n n are the true GPS/INS quantities.
 fn residual(
     f: &Filter,
     pair: &EpochPair,
@@ -936,4 +937,97 @@ fn measurement_rows(w: &mut Working, f: &Filter, pair: &EpochPair, d_lin: &Param
         w[(NPERS + NE + i, RHS)] = rw[i];
     }
     true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn increment_covariance_cancels_a_common_drift() {
+        // both poses share a drift (the same absolute error): the local increment has none
+        let p0 = Pose {
+            rot: so3::from_rotvec_deg([3.0, -20.0, 7.0]),
+            pos: Vector3::new(1.0, 2.0, 3.0),
+        };
+        let p1 = Pose {
+            rot: p0.rot * so3::from_rotvec_deg([0.5, 4.0, -1.0]),
+            pos: p0.pos + p0.rot * Vector3::new(0.1, -0.05, 1.7),
+        };
+        // a common left perturbation D of n' (rotation about the origin): in right
+        // perturbations δθ_i = C_iᵀ φ and δX_i = φ × X_i
+        let mut j = SMatrix::<f64, 12, 3>::zeros();
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&p0.rot.transpose());
+        j.fixed_view_mut::<3, 3>(3, 0).copy_from(&-skew(&p0.pos));
+        j.fixed_view_mut::<3, 3>(6, 0)
+            .copy_from(&p1.rot.transpose());
+        j.fixed_view_mut::<3, 3>(9, 0).copy_from(&-skew(&p1.pos));
+        let drift = j * j.transpose() * 1e-4;
+        let v = increment_covariance(&p0, &p1, &drift);
+        assert!(v.norm() < 1e-16, "{v}");
+        // an independent error of the second pose maps one to one (rotation) and through
+        // C0ᵀ (position)
+        let mut own = SMatrix::<f64, 12, 12>::zeros();
+        for i in 6..12 {
+            own[(i, i)] = 1e-6;
+        }
+        let v = increment_covariance(&p0, &p1, &own);
+        assert!((v.fixed_view::<3, 3>(0, 0) - Matrix3::identity() * 1e-6).norm() < 1e-18);
+        assert!((v.fixed_view::<3, 3>(3, 3) - Matrix3::identity() * 1e-6).norm() < 1e-18);
+    }
+
+    #[test]
+    fn constrained_solve_holds_and_matches_the_free_solution() {
+        let r = SMatrix::<f64, NP, NP>::from_fn(|i, j| {
+            if j < i {
+                0.0
+            } else if i == j {
+                2.0 + i as f64
+            } else {
+                0.3 * ((i + 2 * j) as f64).sin()
+            }
+        });
+        let z = ParamVec::from_fn(|i, _| (i as f64 - 3.0) * 0.7);
+        let prior = ParamVec::from_element(0.5);
+        let none = [false; NP];
+        let (d, cov) = constrained_solve(&r, &z, &none, &ParamVec::zeros(), &prior).unwrap();
+        assert!((r * d - z).norm() < 1e-12);
+        assert!((cov - marginal(&r).unwrap()).norm() < 1e-12);
+        let mut held = [false; NP];
+        held[2] = true;
+        held[5] = true;
+        let target = ParamVec::from_fn(|i, _| i as f64 * 0.1);
+        let (d, cov) = constrained_solve(&r, &z, &held, &target, &prior).unwrap();
+        assert!((d[2] - target[2]).abs() < 1e-15 && (d[5] - target[5]).abs() < 1e-15);
+        assert!((cov[(2, 2)] - 0.25).abs() < 1e-15 && (cov[(5, 5)] - 0.25).abs() < 1e-15);
+        // the free part minimises the cost with the held ones fixed: gradient zero there
+        let g = r.transpose() * (r * d - z);
+        for i in 0..NP {
+            if !held[i] {
+                assert!(g[i].abs() < 1e-10, "{i} {}", g[i]);
+            }
+        }
+        // holding costs precision: the free sigmas only grow
+        let m = marginal(&r).unwrap();
+        for i in 0..NP {
+            if !held[i] {
+                assert!(cov[(i, i)] >= m[(i, i)] * (1.0 - 1e-12));
+            }
+        }
+    }
+
+    #[test]
+    fn triangularise_preserves_the_cost() {
+        let mut m = SMatrix::<f64, 9, 5>::from_fn(|i, j| ((3 * i + 7 * j) as f64 * 0.37).sin());
+        let a = m;
+        triangularise(&mut m, 4);
+        for i in 0..9 {
+            for j in 0..4.min(i) {
+                assert_eq!(m[(i, j)], 0.0);
+            }
+        }
+        // AᵀA is invariant under the orthogonal transformation
+        assert!((a.transpose() * a - m.transpose() * m).norm() < 1e-12);
+    }
 }

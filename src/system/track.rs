@@ -118,9 +118,10 @@ pub struct NavSample {
     /// (rad), including `sigma_interp`.
     pub sigma: [f64; 6],
     /// The part of `sigma` that is an allowance for the interpolation error itself
-    /// (independent of the records' errors): u(1−u)·|Δ²| of the attitude channels where
-    /// their second difference around the interval exceeds its noise (a kink in the
-    /// angular rate between the samples, which slerp cannot follow).
+    /// (independent of the records' errors): u(1−u)·|Δ²|, the largest slerp error for a
+    /// kink of the angular rate inside the interval, for the attitude channels whose
+    /// second difference Δ² around the interval exceeds 3× its noise (a rate kink
+    /// between the samples, which slerp cannot follow; 0 elsewhere).
     pub sigma_interp: [f64; 6],
 }
 
@@ -182,10 +183,8 @@ impl GpsInsTrack {
             {
                 return Err(TrackError::NonFinite { index });
             }
-            if let Some(prev) = nodes.last().map(|n: &Node| n.t) {
-                if !(r.t > prev) {
-                    return Err(TrackError::NotIncreasing { index });
-                }
+            if nodes.last().is_some_and(|n: &Node| !(r.t > n.t)) {
+                return Err(TrackError::NotIncreasing { index });
             }
             let (roll, pitch, heading) = (
                 r.roll_deg.to_radians(),
@@ -338,7 +337,9 @@ impl GpsInsTrack {
                 let d2 = diff(&n[i + 1], &n[i + 2]) - diff(&n[i - 1], a);
                 let noise =
                     (n[i - 1].sd[c].powi(2) + sa * sa + sb * sb + n[i + 2].sd[c].powi(2)).sqrt();
-                interp[c] = u * (1.0 - u) * (d2.abs() - 3.0 * noise).max(0.0);
+                if d2.abs() > 3.0 * noise {
+                    interp[c] = u * (1.0 - u) * d2.abs();
+                }
             }
             sd[c] = (var.max(0.0) + interp[c] * interp[c]).sqrt();
         }
