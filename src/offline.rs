@@ -3,11 +3,12 @@
 use crate::calib::StereoCalibration;
 use crate::camera::{RadialCamera, RadialParams};
 use crate::dataset::Dataset;
-use crate::document::Document;
+use crate::document::{Document, HealthState};
 use crate::estimator::{Config, EpochReport, Estimator, Mode};
 use crate::health::{HealthLimits, assess};
 use crate::layout::CALIB_DIM;
 use crate::report::{document, sigma_summary};
+use crate::system::{GpsInsTrack, SystemConfig, SystemEstimator};
 use nalgebra::{Matrix3, SVector, Vector3};
 use std::time::Instant;
 
@@ -100,7 +101,58 @@ pub struct Outcome {
     pub seconds: f64,
 }
 
-/// Run step 1 over every epoch, handing each epoch's document to `sink`.
+/// Step 2 beside step 1 when the dataset has a GPS/INS solution: fed with each pose as
+/// it leaves step 1's window.
+struct Step2 {
+    track: GpsInsTrack,
+    estimator: SystemEstimator,
+}
+
+impl Step2 {
+    fn new(ds: &Dataset) -> Option<Step2> {
+        if ds.gpsins.is_empty() {
+            return None;
+        }
+        match GpsInsTrack::new(&ds.gpsins) {
+            Ok(track) => {
+                let cfg = SystemConfig {
+                    nominal: ds.info.system.unwrap_or_default(),
+                    ..SystemConfig::default()
+                };
+                Some(Step2 {
+                    track,
+                    estimator: SystemEstimator::new(cfg),
+                })
+            }
+            Err(e) => {
+                eprintln!("srecal: gpsins.csv not usable, step 2 skipped: {e}");
+                None
+            }
+        }
+    }
+
+    fn push(&mut self, ds: &Dataset, rep: &EpochReport, doc: &mut Document) {
+        if let Some(fp) = &rep.finalised {
+            let t = |k: u32| ds.epochs.iter().find(|e| e.index == k).map(|e| e.t);
+            if let (Some(t0), Some(t1)) = (t(fp.epoch), t(fp.epoch + 1)) {
+                self.estimator.push_final_pose(fp, t0, t1, &self.track);
+            }
+        }
+        if let Some(e) = self.estimator.estimate() {
+            doc.system = Some(e.to_system_doc());
+            if e.low_excitation {
+                // never CALIBRATED while a needed direction is not observed
+                doc.health.flags.push("LOW_EXCITATION".into());
+                if doc.health.state == HealthState::Calibrated {
+                    doc.health.state = HealthState::Converging;
+                }
+            }
+        }
+    }
+}
+
+/// Run step 1 (and step 2 when the dataset has `gpsins.csv`) over every epoch, handing
+/// each epoch's document to `sink`.
 pub fn calibrate(
     ds: &Dataset,
     init: StereoCalibration,
@@ -108,6 +160,7 @@ pub fn calibrate(
     mut sink: impl FnMut(&Document),
 ) -> Outcome {
     let mut est = Estimator::new(init, cfg);
+    let mut step2 = Step2::new(ds);
     let mut reports = Vec::with_capacity(ds.epochs.len());
     let mut seconds = 0.0;
     let mut last = None;
@@ -124,7 +177,10 @@ pub fn calibrate(
             finite,
             &HealthLimits::default(),
         );
-        let doc = document(est.calibration(), &cov, e.t, e.index, health);
+        let mut doc = document(est.calibration(), &cov, e.t, e.index, health);
+        if let Some(s2) = step2.as_mut() {
+            s2.push(ds, &rep, &mut doc);
+        }
         sink(&doc);
         last = Some(doc);
         reports.push(rep);

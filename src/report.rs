@@ -3,7 +3,7 @@
 use crate::calib::StereoCalibration;
 use crate::camera::{NI, RadialCamera};
 use crate::document::{
-    CameraDoc, Document, HealthDoc, RotationDoc, SCHEMA, StereoDoc, StereoSigma,
+    CameraDoc, Document, HealthDoc, RotationDoc, SCHEMA, StereoDoc, StereoSigma, SystemDoc,
 };
 use crate::health::SigmaSummary;
 use crate::layout::{BASELINE, CALIB, LEFT, RIGHT, ROT_RL};
@@ -121,6 +121,9 @@ pub fn table(
     nominal: (RadialCamera, RadialCamera),
 ) -> String {
     let mut s = String::new();
+    if let Some(sys) = &est.system {
+        s += &system_table(sys, truth.and_then(|t| t.system.as_ref()));
+    }
     let e = rows(est);
     let t = truth.map(rows);
     let p = paper.map(rows);
@@ -197,4 +200,66 @@ pub fn with_calibration(d: &mut Document, cal: &StereoCalibration) {
     d.right = keep(&d.right, &cal.right);
     d.stereo.baseline_m = cal.baseline.into();
     d.stereo.rotation_right_to_left = RotationDoc::from_matrix(&cal.rot_rl);
+}
+
+/// Step 2's lines of the table: lever arm, bore-sight (error as Log(Ĉᵀ C)), scale.
+fn system_table(est: &SystemDoc, truth: Option<&SystemDoc>) -> String {
+    let mut s = String::from("system calibration (step 2)    estimate ± sigma");
+    s += if truth.is_some() {
+        "      truth      error\n"
+    } else {
+        "\n"
+    };
+    for i in 0..3 {
+        let _ = write!(
+            s,
+            "lever_arm.{} m  {:>12.4} ± {:.4}",
+            ["x", "y", "z"][i],
+            est.lever_arm_m[i],
+            est.sigma.lever_arm_m[i]
+        );
+        if let Some(t) = truth {
+            let _ = write!(
+                s,
+                "  {:>9.4}  {:>+9.4}",
+                t.lever_arm_m[i],
+                est.lever_arm_m[i] - t.lever_arm_m[i]
+            );
+        }
+        s += "\n";
+    }
+    let _ = write!(
+        s,
+        "scale          {:>12.6} ± {:.6}",
+        est.scale, est.sigma.scale
+    );
+    if let Some(t) = truth {
+        let _ = write!(
+            s,
+            "  {:>9.6}  {:>+7.0} ppm",
+            t.scale,
+            1e6 * (est.scale / t.scale - 1.0)
+        );
+    }
+    s += "\n";
+    let d = truth.map(|t| {
+        crate::so3::log(
+            &(est.rotation_camera_to_body.to_matrix().transpose()
+                * t.rotation_camera_to_body.to_matrix()),
+        )
+        .map(f64::to_degrees)
+    });
+    for i in 0..3 {
+        let _ = write!(
+            s,
+            "bore-sight.{} deg (δθ)    ± {:.4}",
+            ["x", "y", "z"][i],
+            est.sigma.rotvec_deg[i]
+        );
+        if let Some(d) = &d {
+            let _ = write!(s, "             {:>+9.4}", -d[i]);
+        }
+        s += "\n";
+    }
+    s
 }
