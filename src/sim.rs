@@ -120,6 +120,17 @@ pub struct SimTruth {
 }
 
 impl SimTruth {
+    /// The true left-camera poses in n' (datum units), as the estimator states them.
+    pub fn camera_poses(&self) -> Vec<crate::pose::Pose> {
+        self.cameras
+            .iter()
+            .map(|p| crate::pose::Pose {
+                rot: p.rot,
+                pos: p.pos,
+            })
+            .collect()
+    }
+
     /// The stereo calibration in force at `epoch`.
     pub fn stereo_at(&self, epoch: u32) -> &StereoCalibration {
         match &self.bumped {

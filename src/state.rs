@@ -3,7 +3,7 @@
 
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, Intrinsics, NI};
-use crate::layout::{BASELINE, LEFT, RIGHT, ROT_RL, WINDOW, pose};
+use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, RIGHT, ROT_RL, WINDOW, pose};
 use crate::pose::Pose;
 use crate::so3;
 use crate::srif::StateVec;
@@ -22,6 +22,15 @@ pub struct State<C: CameraModel> {
     pub cal: StereoCalibration<C>,
     /// Oldest first; `slots[i]` lives in the columns of `layout::pose(i)`.
     pub slots: heapless::Vec<Slot, WINDOW>,
+}
+
+/// a ⊟ b over the calibration block alone (layout order, internal units).
+pub fn calib_difference<C: CameraModel>(
+    a: &StereoCalibration<C>,
+    b: &StereoCalibration<C>,
+) -> [f64; CALIB_DIM] {
+    let d = State::new(a.clone()).minus(&State::new(b.clone()));
+    core::array::from_fn(|i| d[CALIB + i])
 }
 
 impl<C: CameraModel> State<C> {

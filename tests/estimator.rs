@@ -4,11 +4,10 @@
 
 use srecal::batch::{Batch, collect_tracks};
 use srecal::estimator::Mode;
-use srecal::layout::{CALIB, CALIB_DIM, CALIB_NAMES};
+use srecal::layout::{CALIB_DIM, CALIB_NAMES};
 use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
 use srecal::pose::Pose;
 use srecal::sim::{SimOptions, simulate_with_truth};
-use srecal::state::State;
 
 fn small(seed: u64) -> SimOptions {
     SimOptions {
@@ -22,11 +21,7 @@ fn calib_diff(
     a: &srecal::calib::StereoCalibration,
     b: &srecal::calib::StereoCalibration,
 ) -> Vec<f64> {
-    let (mut x, mut y) = (State::new(a.clone()), State::new(b.clone()));
-    x.slots.clear();
-    y.slots.clear();
-    let d = x.minus(&y);
-    (0..CALIB_DIM).map(|i| d[CALIB + i]).collect()
+    srecal::state::calib_difference(a, b).to_vec()
 }
 
 /// Same tracks, same prior: the filter's estimate and sigmas against the batch
@@ -43,14 +38,7 @@ fn filter_matches_batch_gauss_newton() {
     let out = calibrate(&ds, nominal_calibration(&ds), cfg.clone(), |_| {});
     // the batch starts from the true poses (the filter's old poses were fixed before the
     // calibration settled) and iterates to its own optimum
-    let poses: Vec<Pose> = truth
-        .cameras
-        .iter()
-        .map(|p| Pose {
-            rot: p.rot,
-            pos: p.pos,
-        })
-        .collect();
+    let poses: Vec<Pose> = truth.camera_poses();
     let tracks = collect_tracks(&ds);
     let batch = Batch::solve(
         out.estimator.calibration().clone(),

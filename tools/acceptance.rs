@@ -14,14 +14,13 @@ use srecal::calib::StereoCalibration;
 use srecal::chi2;
 use srecal::dataset::Dataset;
 use srecal::estimator::{Estimator, Mode};
-use srecal::layout::{CALIB, CALIB_DIM, CALIB_NAMES};
+use srecal::layout::{CALIB_DIM, CALIB_NAMES};
 use srecal::metrics::{ideal_map_error, map_error};
 use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
 use srecal::pose::Pose;
 use srecal::reprojection::{Geometry, triangulate};
 use srecal::sim::{SimOptions, SimTruth, simulate_with_truth};
 use srecal::so3;
-use srecal::state::State;
 
 struct Run {
     map: (f64, f64),
@@ -42,12 +41,7 @@ fn errors_over_sigma(
 }
 
 fn calib_diff(a: &StereoCalibration, b: &StereoCalibration) -> Vec<f64> {
-    let mut x = State::new(a.clone());
-    x.slots.clear();
-    let mut y = State::new(b.clone());
-    y.slots.clear();
-    let d = x.minus(&y);
-    (0..CALIB_DIM).map(|i| d[CALIB + i]).collect()
+    srecal::state::calib_difference(a, b).to_vec()
 }
 
 fn run(ds: &Dataset, truth: &SimTruth, mode: Mode, init: StereoCalibration) -> Run {
@@ -158,14 +152,7 @@ fn at_truth(seed: u64) {
     let (ds, truth) = simulate_with_truth(&SimOptions::paper(seed));
     let prior = PriorSigmas::default();
     let cfg = config(&ds, Mode::Full, &prior);
-    let true_poses: Vec<Pose> = truth
-        .cameras
-        .iter()
-        .map(|p| Pose {
-            rot: p.rot,
-            pos: p.pos,
-        })
-        .collect();
+    let true_poses: Vec<Pose> = truth.camera_poses();
     let nominal = nominal_calibration(&ds);
     for epochs in [92usize, 21] {
         let mut sub = ds.clone();

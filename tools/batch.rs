@@ -26,14 +26,7 @@ fn main() {
     let est = out.estimator;
     let fcov = est.calib_covariance();
     let tracks = collect_tracks(&ds);
-    let true_poses: Vec<Pose> = truth
-        .cameras
-        .iter()
-        .map(|p| Pose {
-            rot: p.rot,
-            pos: p.pos,
-        })
-        .collect();
+    let true_poses: Vec<Pose> = truth.camera_poses();
     let nominal = nominal_calibration(&ds);
     let bound = Batch::solve(
         truth.stereo.clone(),
