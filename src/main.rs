@@ -102,8 +102,9 @@ enum Command {
         #[arg(long, default_value = ".")]
         out: PathBuf,
     },
-    /// Run step 1 on a dataset folder and write calibration documents
+    /// Calibrate a dataset folder: step 1 (stereo), and step 2 (lever arm, bore-sight, scale) when it has gpsins.csv; writes calibration documents
     Calibrate {
+        /// Dataset folder (conventions.md: dataset.toml, epochs.csv, tracks.csv, optional gpsins.csv, truth.json)
         dataset: PathBuf,
         #[arg(long, value_enum, default_value_t = ModeArg::Full)]
         mode: ModeArg,
