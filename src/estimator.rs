@@ -2,7 +2,9 @@
 //! `open_epoch` (marginalise the oldest pose if the window is full, add the new pose,
 //! initialise it), chain rows into tracks, then Gauss–Newton passes that re-linearise
 //! the epoch's measurements from the stored pre-epoch factor, gate them, and merge
-//! them into the square-root factor. All buffers are allocated in `new`.
+//! them into the square-root factor; then the divergence guard, and (full mode) the
+//! newest pose re-initialised against the updated estimate. All buffers are allocated
+//! in `new`.
 
 use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
