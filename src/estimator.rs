@@ -220,12 +220,23 @@ impl<C: CameraModel> Estimator<C> {
             rows_in: rows.len(),
             ..EpochStats::default()
         };
-        let finalised = self.open_epoch(epoch, rows, &mut stats);
-        if self.cfg.mode == Mode::Full {
-            stats.tracks = self.tracks.advance(epoch, rows);
-        } else {
-            stats.tracks.subsampled = rows.len().saturating_sub(MAX_EPOCH_ROWS);
-        }
+        // The new pose is linearised at once by SRE rows (paper mode) or by tracks that
+        // reached the window length now (full mode); only then must it be solved before
+        // the passes. Otherwise full mode solves it once, after the update.
+        let needed = match self.cfg.mode {
+            Mode::Full => {
+                stats.tracks = self.tracks.advance(epoch, rows);
+                let ends_now = |t: &crate::tracks::Track| {
+                    t.first_epoch as usize + t.obs().len() == epoch as usize + 1
+                };
+                self.tracks.finished().iter().any(ends_now)
+            }
+            Mode::Paper => {
+                stats.tracks.subsampled = rows.len().saturating_sub(MAX_EPOCH_ROWS);
+                true
+            }
+        };
+        let finalised = self.open_epoch(epoch, rows, needed, &mut stats);
         let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
         self.gauss_newton(rows, &mut stats);
         if !self.inside_guard() {
@@ -234,7 +245,7 @@ impl<C: CameraModel> Estimator<C> {
             stats.diverged = true;
         }
         if self.cfg.mode == Mode::Full {
-            self.reinit_newest(rows);
+            stats.pose_solved |= self.reinit_newest(rows);
         }
         let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
         EpochReport {
@@ -354,6 +365,7 @@ impl<C: CameraModel> Estimator<C> {
         &mut self,
         epoch: u32,
         rows: &[Row],
+        solve: bool,
         stats: &mut EpochStats,
     ) -> Option<FinalPose> {
         let Some(last) = self.state.slots.last().copied() else {
@@ -395,7 +407,7 @@ impl<C: CameraModel> Estimator<C> {
         } else {
             last.pose
         };
-        if last.epoch.checked_add(1) == Some(epoch) {
+        if solve && last.epoch.checked_add(1) == Some(epoch) {
             let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
             if let Some(p) = motion::solve_pose(
                 &self.state.cal,
@@ -424,12 +436,12 @@ impl<C: CameraModel> Estimator<C> {
     /// are processed when they end — only the motion solve relative to the previous pose
     /// as it was before this epoch's update. Re-solve it against the updated previous pose
     /// and calibration, so that the next epoch linearises at a consistent point.
-    fn reinit_newest(&mut self, rows: &[Row]) {
+    fn reinit_newest(&mut self, rows: &[Row]) -> bool {
         let n = self.state.slots.len();
         if n < 2
             || self.state.slots[n - 2].epoch.checked_add(1) != Some(self.state.slots[n - 1].epoch)
         {
-            return;
+            return false;
         }
         let (old_prev, newest) = (
             self.pre_state.slots[n - 2].pose,
@@ -438,6 +450,7 @@ impl<C: CameraModel> Estimator<C> {
         let prev = self.state.slots[n - 2].pose;
         let rel_rot = old_prev.rot.transpose() * newest.rot;
         let rel_pos = old_prev.rot.transpose() * (newest.pos - old_prev.pos);
+        let mut solved = false;
         let mut guess = Pose {
             rot: so3::orthonormalize(&(prev.rot * rel_rot)),
             pos: prev.pos + prev.rot * rel_pos,
@@ -451,6 +464,7 @@ impl<C: CameraModel> Estimator<C> {
             &mut self.scratch.point,
         ) {
             guess = p;
+            solved = true;
         }
         // the factor follows the move (it only matters when full-length tracks already
         // informed this pose; otherwise its prior is uninformative)
@@ -463,6 +477,7 @@ impl<C: CameraModel> Estimator<C> {
             .copy_from(&(guess.pos - newest.pos));
         self.srif.shift(&moved);
         self.state.slots[n - 1].pose = guess;
+        solved
     }
 
     /// χ² threshold of a measurement with `dof` degrees of freedom.

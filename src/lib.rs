@@ -19,6 +19,7 @@ pub mod offline;
 pub mod pose;
 pub mod report;
 pub mod reprojection;
+pub mod sensors;
 pub mod sim;
 pub mod so3;
 pub mod sre;
