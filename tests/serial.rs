@@ -167,7 +167,10 @@ fn records_flow_from_a_pty() {
     assert_eq!(evs.first(), Some(&GnssEvent::Connected), "{evs:?}");
     for source in ["GGA", "PASHR", "INSPVAA"] {
         let n = records(&evs, source);
-        assert!((7..=12).contains(&n), "{source}: {n} records in ~1 s at 10 Hz");
+        assert!(
+            (7..=12).contains(&n),
+            "{source}: {n} records in ~1 s at 10 Hz"
+        );
     }
     let gga = evs
         .iter()
@@ -179,7 +182,8 @@ fn records_flow_from_a_pty() {
     assert!((gga.lat_deg.unwrap() - 53.36134).abs() < 1e-5);
     assert!((gga.lon_deg.unwrap() + 6.50562).abs() < 1e-5);
     assert!(
-        !evs.iter().any(|e| matches!(e, GnssEvent::Timeout | GnssEvent::Disconnected(_))),
+        !evs.iter()
+            .any(|e| matches!(e, GnssEvent::Timeout | GnssEvent::Disconnected(_))),
         "{evs:?}"
     );
     let delivered = evs.iter().filter(|e| is_record(e)).count() as u64;
@@ -265,7 +269,10 @@ fn silence_gives_timeout_then_recovered() {
     let after = paused.elapsed();
     assert_eq!(ev, Some(GnssEvent::Timeout), "{seen:?}");
     // silence_timeout is 500 ms after the last record (up to 100 ms before the pause).
-    assert!(after >= Duration::from_millis(350), "Timeout after only {after:?}");
+    assert!(
+        after >= Duration::from_millis(350),
+        "Timeout after only {after:?}"
+    );
     // Once per silence.
     let quiet = collect(&rx, Duration::from_millis(400));
     assert!(quiet.is_empty(), "{quiet:?}");
@@ -274,7 +281,10 @@ fn silence_gives_timeout_then_recovered() {
     let mut seen = Vec::new();
     let ev = wait_for(&rx, Duration::from_secs(1), &mut seen, |e| !is_record(e));
     assert_eq!(ev, Some(GnssEvent::Recovered), "{seen:?}");
-    assert!(seen.is_empty(), "Recovered comes before the first new record: {seen:?}");
+    assert!(
+        seen.is_empty(),
+        "Recovered comes before the first new record: {seen:?}"
+    );
     assert!(wait_for(&rx, Duration::from_millis(500), &mut seen, is_record).is_some());
     drop(writer);
     let sum = stop_reader(&stop, reader);
@@ -310,6 +320,9 @@ fn vanished_port_reconnects_through_a_symlink() {
     assert!(wait_for(&rx, Duration::from_secs(1), &mut seen, is_record).is_some());
     assert_eq!(seen.first(), Some(&GnssEvent::Connected));
 
+    // The next pty is made now, so that it cannot reuse the name of the first one.
+    let (master, slave, path2) = pty();
+    assert_ne!(path1, path2);
     // Unplug: the pty goes away.
     writer.close();
     let mut seen = Vec::new();
@@ -322,11 +335,19 @@ fn vanished_port_reconnects_through_a_symlink() {
     eprintln!("{why}");
     assert!(why.contains(&link.display().to_string()), "{why}");
     assert!(why.contains("reconnecting"), "{why}");
-    // Still down: the link points to a dead pty (or it was reused); no flood of events.
-    let _ = collect(&rx, Duration::from_millis(300));
+    // Still down: the link points to a dead pty. The reason changes once (the read
+    // error, then the failed open), with no flood of repeats.
+    let down = collect(&rx, Duration::from_millis(400));
+    eprintln!("{down:?}");
+    assert!(down.len() <= 1, "{down:?}");
+    if let Some(GnssEvent::Disconnected(why)) = down.first() {
+        assert!(
+            why.contains("cannot open") && why.contains("udev symlink"),
+            "{why}"
+        );
+    }
 
     // Plug in again, under another pty name: the by-id link follows.
-    let (master, slave, path2) = pty();
     link_to(&dir, &path2);
     let _writer = Writer::start(master, slave, |_| good_burst());
     let mut seen = Vec::new();
@@ -353,7 +374,10 @@ fn missing_device_says_what_to_do_and_stop_works() {
     let Some(GnssEvent::Disconnected(why)) = ev else {
         panic!("{ev:?}")
     };
-    assert!(why.contains("udev symlink") && why.contains("srecal-no-such-gnss"), "{why}");
+    assert!(
+        why.contains("udev symlink") && why.contains("srecal-no-such-gnss"),
+        "{why}"
+    );
     // Retries do not repeat the same Disconnected; the silence still gives a Timeout.
     let evs = collect(&rx, Duration::from_millis(700));
     assert_eq!(evs, [GnssEvent::Timeout]);

@@ -60,6 +60,8 @@ impl Default for SerialConfig {
 }
 
 /// What the reader thread sends.
+// Records are nearly every event: boxing them would allocate per record.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum GnssEvent {
     Record(Record),
