@@ -236,8 +236,7 @@ fn run(cli: Cli) -> Result<()> {
             for (name, content) in &ex.files {
                 write_atomic(&out.join(name), content)?;
             }
-            print!("{}", ex.summary());
-            Ok(())
+            emit(&ex.summary())
         }
         Command::Calibrate {
             dataset,
@@ -288,7 +287,24 @@ fn read_prior(path: &Path) -> Result<PriorSigmas> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let f: File = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(f.prior)
+    let p = f.prior;
+    for (key, v) in [
+        ("f_px", p.f_px),
+        ("c_px", p.c_px),
+        ("k1", p.k1),
+        ("k2", p.k2),
+        ("k3", p.k3),
+        ("baseline_m", p.baseline_m),
+        ("rot_deg", p.rot_deg),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(format!(
+                "{}: [prior] {key} must be a finite sigma > 0, found {v}",
+                path.display()
+            ));
+        }
+    }
+    Ok(p)
 }
 
 fn calibrate_dataset(
@@ -365,8 +381,8 @@ fn calibrate_dataset(
         .reports
         .iter()
         .fold((0.0, 0), |(c, d), r| (c + r.stats.chi2, d + r.stats.dof));
-    println!(
-        "mode {:?}: {} epochs in {:.3} s ({:.2} ms/epoch); measurements accepted {accepted}, rejected {rejected}; chi2/dof {:.3}; health {:?} {:?}",
+    let summary = format!(
+        "mode {:?}: {} epochs in {:.3} s ({:.2} ms/epoch); measurements accepted {accepted}, rejected {rejected}; chi2/dof {:.3}; health {:?} {:?}\n",
         mode,
         ds.epochs.len(),
         outcome.seconds,
@@ -382,17 +398,27 @@ fn calibrate_dataset(
         p
     });
     let nominal = (ds.info.left.camera(), ds.info.right.camera());
-    print!(
-        "{}",
-        table(
-            &outcome.last,
-            ds.truth.as_ref(),
-            paper.as_ref(),
-            (ds.info.width, ds.info.height),
-            nominal
-        )
-    );
-    Ok(())
+    let size = (ds.info.width, ds.info.height);
+    emit(
+        &(summary
+            + &table(
+                &outcome.last,
+                ds.truth.as_ref(),
+                paper.as_ref(),
+                size,
+                nominal,
+            )),
+    )
+}
+
+/// Write to stdout; a reader that went away (`| head`) is not an error, nor a panic.
+fn emit(text: &str) -> Result<()> {
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(format!("writing to stdout failed: {e}"))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Write to a temporary file, fsync, rename over the target, fsync the directory.
