@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod motion;
 pub mod offline;
 pub mod pose;
+pub mod replay;
 pub mod report;
 pub mod reprojection;
 pub mod sensors;

@@ -29,14 +29,24 @@ pub struct ReplayError {
 
 impl ReplayError {
     pub fn new(file: &Path, line: Option<usize>, expected: impl Into<String>) -> Self {
-        ReplayError { file: file.to_path_buf(), line, expected: expected.into() }
+        ReplayError {
+            file: file.to_path_buf(),
+            line,
+            expected: expected.into(),
+        }
     }
 }
 
 impl fmt::Display for ReplayError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self.line {
-            Some(l) => write!(f, "{}:{}: expected {}", self.file.display(), l, self.expected),
+            Some(l) => write!(
+                f,
+                "{}:{}: expected {}",
+                self.file.display(),
+                l,
+                self.expected
+            ),
             None => write!(f, "{}: expected {}", self.file.display(), self.expected),
         }
     }
@@ -72,7 +82,13 @@ pub(crate) fn parse_floats(
             t.parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| ReplayError::new(file, Some(line), format!("{what}: a finite number, got {t:?}")))
+                .ok_or_else(|| {
+                    ReplayError::new(
+                        file,
+                        Some(line),
+                        format!("{what}: a finite number, got {t:?}"),
+                    )
+                })
         })
         .collect()
 }
