@@ -5,6 +5,7 @@ pub mod batch;
 pub mod calib;
 pub mod camera;
 pub mod chi2;
+pub mod config;
 pub mod dataset;
 pub mod document;
 pub mod estimator;

@@ -81,6 +81,11 @@ enum Command {
         #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.1, 0.0, 0.0])]
         bump_deg: Vec<f64>,
     },
+    /// Validate a configuration file (devices, rates, tolerances, priors, outputs, persistence) without running
+    CheckConfig {
+        /// TOML configuration, e.g. config/vehicle.toml
+        file: PathBuf,
+    },
     /// Decode a capture of a GPS/INS serial stream (NMEA 0183, $PASHR, NovAtel ASCII) and print each record as JSON Lines, then a summary on stderr
     GnssDecode {
         /// Capture file, or - for standard input
@@ -199,6 +204,11 @@ fn run(cli: Cli) -> Result<()> {
                 ds.rows.len()
             );
             Ok(())
+        }
+        Command::CheckConfig { file } => {
+            let cfg =
+                srecal::config::load(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            emit(&format!("{}: valid\n{}", file.display(), cfg.summary()))
         }
         Command::GnssDecode { input } => {
             let out = std::io::stdout().lock();

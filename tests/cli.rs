@@ -18,7 +18,14 @@ fn tmp(name: &str) -> PathBuf {
 fn help_explains_every_subcommand() {
     let out = srecal().arg("--help").output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    for sub in ["demo", "simulate", "calibrate", "gnss-decode", "export"] {
+    for sub in [
+        "demo",
+        "simulate",
+        "calibrate",
+        "gnss-decode",
+        "export",
+        "check-config",
+    ] {
         assert!(text.contains(sub), "{sub} missing from --help");
         let o = srecal().args([sub, "--help"]).output().unwrap();
         assert!(o.status.success() && o.stdout.len() > 100, "{sub} --help");
@@ -121,6 +128,32 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--outliers"));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn check_config_accepts_the_shipped_files_and_names_a_bad_key() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    for f in ["config/vehicle.toml", "config/sim.toml"] {
+        let o = srecal()
+            .arg("check-config")
+            .arg(format!("{root}/{f}"))
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let bad = tmp("badcfg.toml");
+    std::fs::write(&bad, "[sync]\npair_tolerance_ms = 120\n").unwrap();
+    let o = srecal().arg("check-config").arg(&bad).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("sync.pair_tolerance_ms"),
+        "{e}"
+    );
+    let _ = std::fs::remove_file(&bad);
 }
 
 #[test]
