@@ -4,6 +4,7 @@
 pub mod batch;
 pub mod calib;
 pub mod camera;
+pub mod capture;
 pub mod chi2;
 pub mod config;
 pub mod dataset;
