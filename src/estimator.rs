@@ -199,6 +199,29 @@ impl<C: CameraModel> Estimator<C> {
         self.srif.calib_covariance()
     }
 
+    /// The calibration's marginal square-root information (upper triangular): with the
+    /// calibration last in the layout it is the trailing block of R. With
+    /// [`calibration`](Self::calibration) it is all a restart needs.
+    pub fn calib_sqrt_information(&self) -> SMatrix<f64, CALIB_DIM, CALIB_DIM> {
+        self.srif.r.fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB).into()
+    }
+
+    /// Starts from a saved calibration and its square-root information (as given by
+    /// [`calib_sqrt_information`](Self::calib_sqrt_information)) instead of the prior.
+    pub fn resume(
+        initial: StereoCalibration<C>,
+        cfg: Config,
+        r_cc: &SMatrix<f64, CALIB_DIM, CALIB_DIM>,
+    ) -> Self {
+        let mut e = Self::new(initial, cfg);
+        e.srif
+            .r
+            .fixed_view_mut::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB)
+            .copy_from(&r_cc.upper_triangle());
+        e.pre_srif.copy_from(&e.srif);
+        e
+    }
+
     /// Process epoch `epoch` with its 4-view rows (each referencing epoch − 1).
     pub fn process(&mut self, epoch: u32, rows: &[Row]) -> EpochReport {
         if let Some(last) = self.state.slots.last().filter(|s| s.epoch >= epoch) {
