@@ -18,6 +18,43 @@ pub struct Document {
     pub stereo: StereoDoc,
     pub system: Option<SystemDoc>,
     pub health: HealthDoc,
+    /// The last detected drift, from its detection until one document after the
+    /// re-convergence (absent otherwise; not part of conventions.md's required fields).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<DriftDoc>,
+}
+
+/// A detected change of the installation and what it did to the calibration.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct DriftDoc {
+    /// The flags of the groups found to have moved (`DRIFT_STEREO`, …).
+    pub groups: Vec<String>,
+    pub detected_epoch: u64,
+    /// The calibration before the change: the estimate at the start of the detection window.
+    pub before: CalibrationValues,
+    /// The re-converged calibration; null while `RECALIBRATING`.
+    pub after: Option<CalibrationValues>,
+}
+
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct CalibrationValues {
+    pub epoch: u64,
+    pub left: CameraDoc,
+    pub right: CameraDoc,
+    pub stereo: StereoDoc,
+    pub system: Option<SystemDoc>,
+}
+
+impl Document {
+    pub fn values(&self) -> CalibrationValues {
+        CalibrationValues {
+            epoch: self.epoch,
+            left: self.left.clone(),
+            right: self.right.clone(),
+            stereo: self.stereo.clone(),
+            system: self.system.clone(),
+        }
+    }
 }
 
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Default)]

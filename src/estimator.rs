@@ -222,6 +222,41 @@ impl<C: CameraModel> Estimator<C> {
         e
     }
 
+    /// Re-runs the last epoch's update with the calibration parameters re-opened by
+    /// process noise of 1σ `sigma` (internal units, layout order; 0 leaves a parameter
+    /// as it is) before it: when that update revealed a drift, its pull must not stay on
+    /// the parameters that did not move. `rows` are the rows the last
+    /// [`process`](Self::process) was given.
+    pub fn redo_reopened(&mut self, rows: &[Row], sigma: &SVector<f64, CALIB_DIM>) -> EpochStats {
+        self.srif.copy_from(&self.pre_srif);
+        self.state.clone_from(&self.pre_state);
+        let mut i = 0;
+        while i < CALIB_DIM {
+            let run = (i..CALIB_DIM).take_while(|&j| sigma[j] > 0.0).count();
+            if run > 0 {
+                self.srif.add_noise(CALIB + i, &sigma.as_slice()[i..i + run]);
+            }
+            i += run.max(1);
+        }
+        let epoch = self.state.slots.last().map_or(0, |s| s.epoch);
+        let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
+        let mut stats = EpochStats {
+            epoch,
+            rows_in: rows.len(),
+            ..EpochStats::default()
+        };
+        self.gauss_newton(rows, &mut stats);
+        if !self.inside_guard() {
+            self.srif.copy_from(&self.pre_srif);
+            self.state.clone_from(&self.pre_state);
+            stats.diverged = true;
+        }
+        if self.cfg.mode == Mode::Full {
+            stats.pose_solved |= self.reinit_newest(rows);
+        }
+        stats
+    }
+
     /// Process epoch `epoch` with its 4-view rows (each referencing epoch − 1).
     pub fn process(&mut self, epoch: u32, rows: &[Row]) -> EpochReport {
         if let Some(last) = self.state.slots.last().filter(|s| s.epoch >= epoch) {

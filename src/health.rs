@@ -78,3 +78,50 @@ pub fn assess(
     };
     HealthDoc { state, flags }
 }
+
+/// The health state over time: `assess` judges one epoch; this adds what needs memory —
+/// a detected drift holds `DRIFT_SUSPECTED` for its epoch and `RECALIBRATING` (with its
+/// `DRIFT_*` flags) until the re-opened groups are small again and the fit is good.
+#[derive(Clone, Debug, Default)]
+pub struct HealthMachine {
+    /// Flags of the groups being re-calibrated after a drift.
+    drifting: Vec<&'static str>,
+}
+
+/// What the drift monitors said this epoch.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DriftNews<'a> {
+    /// Flags of groups whose alarm fired this epoch (re-opened by the caller).
+    pub detected: &'a [&'static str],
+}
+
+impl HealthMachine {
+    pub fn recalibrating(&self) -> bool {
+        !self.drifting.is_empty()
+    }
+
+    /// One epoch: `now` is `assess`'s verdict (plus the sensor flags); returns the state
+    /// to publish.
+    pub fn step(&mut self, mut now: HealthDoc, news: DriftNews<'_>) -> HealthDoc {
+        for f in news.detected {
+            if !self.drifting.contains(f) {
+                self.drifting.push(f);
+            }
+        }
+        if now.state == HealthState::Fault || now.state == HealthState::Initialising {
+            return now;
+        }
+        if !self.drifting.is_empty() && now.state == HealthState::Calibrated && news.detected.is_empty() {
+            // re-converged: the re-opened groups are small again and the model fits
+            self.drifting.clear();
+            return now;
+        }
+        now.flags.extend(self.drifting.iter().map(|f| f.to_string()));
+        if !news.detected.is_empty() {
+            now.state = HealthState::DriftSuspected;
+        } else if !self.drifting.is_empty() {
+            now.state = HealthState::Recalibrating;
+        }
+        now
+    }
+}

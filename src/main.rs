@@ -5,7 +5,9 @@ use srecal::calib::paper_sre2;
 use srecal::dataset::Dataset;
 use srecal::document::Document;
 use srecal::estimator::Mode;
-use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
+use srecal::calibrator::{Calibrator, DriftConfig};
+use srecal::offline::{PriorSigmas, config, nominal_calibration, run_from, system_inputs};
+use srecal::persist::{Session, resume_calibrator};
 use srecal::report::table;
 use srecal::sim::{Bump, SimOptions, simulate};
 use std::io::Write;
@@ -80,11 +82,47 @@ enum Command {
         /// The bump as a rotation vector in degrees: X,Y,Z
         #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.1, 0.0, 0.0])]
         bump_deg: Vec<f64>,
+        /// Also render left/NNNNNN.pgm and right/NNNNNN.pgm through the true cameras
+        #[arg(long)]
+        images: bool,
+        /// Image noise 1σ in grey levels (with --images)
+        #[arg(long, default_value_t = srecal::render::DEFAULT_NOISE_SIGMA, requires = "images")]
+        image_noise: f64,
     },
     /// Validate a configuration file (devices, rates, tolerances, priors, outputs, persistence) without running
     CheckConfig {
         /// TOML configuration, e.g. config/vehicle.toml
         file: PathBuf,
+    },
+    /// Run on the vehicle: cameras, GPS/INS and outputs of the configuration, until SIGINT/SIGTERM (then the state is saved and the outputs flushed)
+    Run {
+        /// TOML configuration (see config/vehicle.toml); a camera device "synthetic" is the test pattern
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Replay a recording through the same pipeline: a srecal dataset folder, a KITTI raw drive (…_sync) or an EuRoC sequence (mav0); documents as JSON Lines on stdout
+    Replay {
+        dataset: PathBuf,
+        /// At the recorded pace, dropping what a lagging stage cannot take (as on the vehicle); default: as fast as it goes, nothing dropped
+        #[arg(long)]
+        realtime: bool,
+        /// Write only the last document
+        #[arg(long)]
+        last: bool,
+    },
+    /// Record what the sensors deliver into a dataset folder (left/ right/ PGM images, epochs.csv, gpsins.csv, dataset.toml), until SIGINT/SIGTERM or --seconds
+    Record {
+        /// Dataset folder (created)
+        out: PathBuf,
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// List what a V4L2 camera offers: identity, capabilities, pixel formats, sizes, frame rates
+    ProbeCamera {
+        /// /dev/videoN, a /dev/v4l/by-id/… path, or a bare /dev/v4l/by-id name
+        device: String,
     },
     /// Decode a capture of a GPS/INS serial stream (NMEA 0183, $PASHR, NovAtel ASCII) and print each record as JSON Lines, then a summary on stderr
     GnssDecode {
@@ -127,7 +165,28 @@ enum Command {
         /// Log every epoch's measurement counts, rejections and χ² to stderr
         #[arg(short, long)]
         verbose: bool,
+        /// Save the calibration and filter state here (atomically) every --save-every-s, at the end and at SIGINT/SIGTERM (then exit 0)
+        #[arg(long)]
+        state: Option<PathBuf>,
+        /// Seconds between saves of --state (0: after every epoch)
+        #[arg(long, default_value_t = 60.0, requires = "state")]
+        save_every_s: f64,
+        /// Continue from --state when it holds a usable state (else say why and use the prior)
+        #[arg(long, requires = "state")]
+        resume: bool,
+        /// For tests: sleep this many ms after each epoch, so that a run lasts
+        #[arg(long, hide = true, default_value_t = 0)]
+        pace_ms: u64,
     },
+}
+
+/// `calibrate --state`: where and how often to save, whether to resume.
+#[derive(Default)]
+struct Persisting {
+    state: Option<PathBuf>,
+    save_every_s: f64,
+    resume: bool,
+    pace_ms: u64,
 }
 
 fn main() -> ExitCode {
@@ -164,6 +223,7 @@ fn run(cli: Cli) -> Result<()> {
                 None,
                 None,
                 verbose,
+                &Persisting::default(),
             )
         }
         Command::Simulate {
@@ -176,6 +236,8 @@ fn run(cli: Cli) -> Result<()> {
             epochs,
             bump_epoch,
             bump_deg,
+            images,
+            image_noise,
         } => {
             if preset != "paper" {
                 return Err(format!(
@@ -190,13 +252,27 @@ fn run(cli: Cli) -> Result<()> {
                 bump: bump_epoch.map(|epoch| Bump {
                     epoch,
                     rotvec_deg: [bump_deg[0], bump_deg[1], bump_deg[2]],
+                    ..Bump::default()
                 }),
                 ..SimOptions::paper(seed)
             };
             check_sim(&o)?;
-            let ds = simulate(&o);
+            if !(image_noise >= 0.0 && image_noise.is_finite()) {
+                return Err("--image-noise must be a finite number ≥ 0 (grey levels)".into());
+            }
+            let (ds, truth) = srecal::sim::simulate_with_truth(&o);
             ds.write(&out)
                 .map_err(|e| format!("cannot write the dataset to {}: {e}", out.display()))?;
+            if images {
+                let options = srecal::render::RenderOptions {
+                    seed,
+                    noise_sigma: image_noise,
+                    ..Default::default()
+                };
+                srecal::render::Renderer::new(&truth, options)
+                    .write_images(&out)
+                    .map_err(|e| format!("cannot write the images to {}: {e}", out.display()))?;
+            }
             eprintln!(
                 "wrote {}: {} epochs, {} correspondences",
                 out.display(),
@@ -209,6 +285,54 @@ fn run(cli: Cli) -> Result<()> {
             let cfg =
                 srecal::config::load(&file).map_err(|e| format!("{}: {e}", file.display()))?;
             emit(&format!("{}: valid\n{}", file.display(), cfg.summary()))
+        }
+        Command::Run { config } => {
+            let cfg =
+                srecal::config::load(&config).map_err(|e| format!("{}: {e}", config.display()))?;
+            let summary = srecal::daemon::run(&cfg)?;
+            eprintln!("srecal: stopped\n{summary}");
+            Ok(())
+        }
+        Command::Replay {
+            dataset,
+            realtime,
+            last,
+        } => {
+            let sink: Box<dyn srecal::pipeline::Sink> = if last {
+                Box::new(srecal::pipeline::NullSink)
+            } else {
+                Box::new(srecal::pipeline::StdoutSink::default())
+            };
+            let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+            let summary = srecal::daemon::replay(&dataset, realtime, progress, sink)?;
+            eprintln!("{summary}");
+            match (&summary.last, last) {
+                (Some(doc), true) => emit(&(doc.to_json_pretty() + "\n")),
+                (None, _) => Err(format!("{}: no document came out", dataset.display())),
+                _ => Ok(()),
+            }
+        }
+        Command::Record {
+            out,
+            config,
+            seconds,
+        } => {
+            let cfg =
+                srecal::config::load(&config).map_err(|e| format!("{}: {e}", config.display()))?;
+            let r = srecal::daemon::record(&out, &cfg, seconds)?;
+            eprintln!(
+                "srecal: wrote {}: {} epochs, {} images, {} GPS/INS solutions ({} write errors)\n{}",
+                out.display(),
+                r.epochs,
+                r.images,
+                r.gpsins,
+                r.write_errors,
+                r.summary
+            );
+            Ok(())
+        }
+        Command::ProbeCamera { device } => {
+            emit(&srecal::capture::v4l2::probe(&device).map_err(|e| e.to_string())?)
         }
         Command::GnssDecode { input } => {
             let out = std::io::stdout().lock();
@@ -256,6 +380,10 @@ fn run(cli: Cli) -> Result<()> {
             init,
             config,
             verbose,
+            state,
+            save_every_s,
+            resume,
+            pace_ms,
         } => {
             let ds = Dataset::read(&dataset).map_err(|e| e.to_string())?;
             let prior = match config {
@@ -270,6 +398,12 @@ fn run(cli: Cli) -> Result<()> {
                 out.as_deref(),
                 stream.as_deref(),
                 verbose,
+                &Persisting {
+                    state,
+                    save_every_s,
+                    resume,
+                    pace_ms,
+                },
             )
         }
     }
@@ -325,13 +459,15 @@ fn calibrate_dataset(
     out: Option<&Path>,
     stream: Option<&Path>,
     verbose: bool,
+    persisting: &Persisting,
 ) -> Result<()> {
     let mode = match mode {
         ModeArg::Full => Mode::Full,
         ModeArg::Paper => Mode::Paper,
     };
     let mut stream_file = match stream {
-        Some(p) => Some(std::io::BufWriter::new(
+        // whole lines reach the file as they are written, whenever the run ends
+        Some(p) => Some(std::io::LineWriter::new(
             std::fs::File::create(p).map_err(|e| format!("cannot create {}: {e}", p.display()))?,
         )),
         None => None,
@@ -344,13 +480,44 @@ fn calibrate_dataset(
             return Err("--init truth needs a truth.json in the dataset".into());
         }
     };
-    let outcome = calibrate(ds, start, config(ds, mode, prior), |doc| {
+    let mut session = match &persisting.state {
+        Some(p) => Some(Session::open(p, persisting.save_every_s)?),
+        None => None,
+    };
+    let saved = session
+        .as_ref()
+        .filter(|_| persisting.resume)
+        .and_then(|s| s.resume((ds.info.left, ds.info.right)));
+    let pace = std::time::Duration::from_millis(persisting.pace_ms);
+    let cfg = config(ds, mode, prior);
+    let cal = match &saved {
+        Some(s) => resume_calibrator(s, cfg, system_inputs(ds), DriftConfig::default()),
+        None => Calibrator::new(start, cfg, system_inputs(ds), DriftConfig::default()),
+    };
+    let outcome = run_from(ds, cal, saved.as_ref(), |doc, cal| {
         if let Some(f) = stream_file.as_mut() {
             if let Err(e) = writeln!(f, "{}", doc.to_json()) {
                 write_err.get_or_insert(e);
             }
         }
+        if !pace.is_zero() {
+            std::thread::sleep(pace);
+        }
+        match session.as_mut() {
+            Some(s) => s.after_epoch(doc, cal.estimator(), cal.system_estimator()),
+            None => std::ops::ControlFlow::Continue(()),
+        }
     });
+    if let Some(s) = session.as_mut() {
+        let ok = s.save_now(&outcome.last, &outcome.estimator, outcome.system.as_ref());
+        if s.stopping() {
+            eprintln!(
+                "srecal: stopped by a signal after epoch {}; state {}",
+                outcome.last.epoch,
+                if ok { "saved" } else { "NOT saved" }
+            );
+        }
+    }
     if let Some(e) = write_err {
         return Err(format!("writing the stream failed: {e}"));
     }

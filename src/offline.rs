@@ -3,13 +3,16 @@
 use crate::calib::StereoCalibration;
 use crate::camera::{RadialCamera, RadialParams};
 use crate::dataset::Dataset;
-use crate::document::{Document, HealthState};
+use crate::document::Document;
+use crate::calibrator::{Calibrator, DriftConfig};
 use crate::estimator::{Config, EpochReport, Estimator, Mode};
 use crate::health::{HealthLimits, assess};
 use crate::layout::CALIB_DIM;
+use crate::persist::Saved;
 use crate::report::{document, sigma_summary};
 use crate::system::{GpsInsTrack, SystemConfig, SystemEstimator};
 use nalgebra::{Matrix3, SVector, Vector3};
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 /// Prior 1σ of the calibration about its nominal, in file units.
@@ -97,56 +100,28 @@ pub struct Outcome {
     pub last: Document,
     pub reports: Vec<EpochReport>,
     pub estimator: Estimator<RadialCamera>,
+    /// Step 2's estimator, when the dataset has a usable GPS/INS solution.
+    pub system: Option<SystemEstimator>,
     /// Wall time of the estimator alone (s).
     pub seconds: f64,
 }
 
-/// Step 2 beside step 1 when the dataset has a GPS/INS solution: fed with each pose as
-/// it leaves step 1's window.
-struct Step2 {
-    track: GpsInsTrack,
-    estimator: SystemEstimator,
-}
-
-impl Step2 {
-    fn new(ds: &Dataset) -> Option<Step2> {
-        if ds.gpsins.is_empty() {
-            return None;
-        }
-        match GpsInsTrack::new(&ds.gpsins) {
-            Ok(track) => {
-                let cfg = SystemConfig {
-                    nominal: ds.info.system.unwrap_or_default(),
-                    ..SystemConfig::default()
-                };
-                Some(Step2 {
-                    track,
-                    estimator: SystemEstimator::new(cfg),
-                })
-            }
-            Err(e) => {
-                eprintln!("srecal: gpsins.csv not usable, step 2 skipped: {e}");
-                None
-            }
-        }
+/// Step 2's inputs when the dataset has a usable GPS/INS solution.
+pub fn system_inputs(ds: &Dataset) -> Option<(GpsInsTrack, SystemConfig)> {
+    if ds.gpsins.is_empty() {
+        return None;
     }
-
-    fn push(&mut self, ds: &Dataset, rep: &EpochReport, doc: &mut Document) {
-        if let Some(fp) = &rep.finalised {
-            let t = |k: u32| ds.epochs.iter().find(|e| e.index == k).map(|e| e.t);
-            if let (Some(t0), Some(t1)) = (t(fp.epoch), t(fp.epoch + 1)) {
-                self.estimator.push_final_pose(fp, t0, t1, &self.track);
-            }
-        }
-        if let Some(e) = self.estimator.estimate() {
-            doc.system = Some(e.to_system_doc());
-            if e.low_excitation {
-                // never CALIBRATED while a needed direction is not observed
-                doc.health.flags.push("LOW_EXCITATION".into());
-                if doc.health.state == HealthState::Calibrated {
-                    doc.health.state = HealthState::Converging;
-                }
-            }
+    match GpsInsTrack::new(&ds.gpsins) {
+        Ok(track) => Some((
+            track,
+            SystemConfig {
+                nominal: ds.info.system.unwrap_or_default(),
+                ..SystemConfig::default()
+            },
+        )),
+        Err(e) => {
+            eprintln!("srecal: gpsins.csv not usable, step 2 skipped: {e}");
+            None
         }
     }
 }
@@ -157,52 +132,56 @@ pub fn calibrate(
     ds: &Dataset,
     init: StereoCalibration,
     cfg: Config,
-    mut sink: impl FnMut(&Document),
+    sink: impl FnMut(&Document),
 ) -> Outcome {
-    let mut est = Estimator::new(init, cfg);
-    let mut step2 = Step2::new(ds);
+    let cal = Calibrator::new(init, cfg, system_inputs(ds), DriftConfig::default());
+    run(ds, cal, sink)
+}
+
+/// [`calibrate`] with a prepared calibrator (a resumed state, other drift settings).
+pub fn run(ds: &Dataset, cal: Calibrator, mut sink: impl FnMut(&Document)) -> Outcome {
+    run_from(ds, cal, None, |doc, _| {
+        sink(doc);
+        ControlFlow::Continue(())
+    })
+}
+
+/// [`run`] continuing a saved state (`cal` from [`crate::persist::resume_calibrator`];
+/// the saved epoch and earlier ones are skipped), with a sink that sees the calibrator
+/// (to save it) and may stop the run.
+pub fn run_from(
+    ds: &Dataset,
+    mut cal: Calibrator,
+    resume: Option<&Saved>,
+    mut sink: impl FnMut(&Document, &Calibrator) -> ControlFlow<()>,
+) -> Outcome {
+    let after = resume.map(|s| s.epoch);
     let mut reports = Vec::with_capacity(ds.epochs.len());
     let mut seconds = 0.0;
     let mut last = None;
-    for e in &ds.epochs {
+    for e in ds.epochs.iter().filter(|e| after.is_none_or(|a| u64::from(e.index) > a)) {
         let t0 = Instant::now();
-        let rep = est.process(e.index, ds.rows_of(e.index));
+        let (doc, rep) = cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]);
         seconds += t0.elapsed().as_secs_f64();
-        let cov = est.calib_covariance();
-        let finite = cov.iter().all(|x| x.is_finite())
-            && est.calibration().baseline.iter().all(|x| x.is_finite());
-        let health = assess(
-            &rep.stats,
-            &sigma_summary(&cov),
-            finite,
-            &HealthLimits::default(),
-        );
-        let mut doc = document(est.calibration(), &cov, e.t, e.index, health);
-        if let Some(s2) = step2.as_mut() {
-            s2.push(ds, &rep, &mut doc);
-        }
-        sink(&doc);
+        let flow = sink(&doc, &cal);
         last = Some(doc);
         reports.push(rep);
+        if flow.is_break() {
+            break;
+        }
     }
-    let last = last.unwrap_or_else(|| {
-        document(
-            est.calibration(),
-            &est.calib_covariance(),
-            0.0,
-            0,
-            assess(
-                &Default::default(),
-                &sigma_summary(&est.calib_covariance()),
-                true,
-                &HealthLimits::default(),
-            ),
-        )
+    let (est, system) = cal.into_parts();
+    // a resumed run with nothing left to do still ends at the saved document
+    let last = last.or_else(|| resume.map(|s| s.document.clone())).unwrap_or_else(|| {
+        let cov = est.calib_covariance();
+        let health = assess(&Default::default(), &sigma_summary(&cov), true, &HealthLimits::default());
+        document(est.calibration(), &cov, 0.0, 0, health)
     });
     Outcome {
         last,
         reports,
         estimator: est,
+        system,
         seconds,
     }
 }

@@ -31,6 +31,7 @@ pub fn document(
 ) -> Document {
     let rot_sd = [0, 1, 2].map(|i| sd(cov, ROT_RL + i).to_degrees());
     Document {
+        drift: None,
         schema: SCHEMA.to_string(),
         t,
         epoch: epoch as u64,

@@ -7,7 +7,7 @@
 //! shrunk by 1/scale and step 2 must recover scale = 0.983.
 
 use crate::calib::{self, Nominal, StereoCalibration, SystemCalibration};
-use crate::camera::RadialParams;
+use crate::camera::{RadialCamera, RadialParams};
 use crate::dataset::{Dataset, DatasetInfo, Epoch, GpsIns, Row, Skipped};
 use crate::document::{
     CameraDoc, CameraSigma, Document, HealthDoc, HealthState, RotationDoc, SCHEMA, StereoDoc,
@@ -57,11 +57,38 @@ pub struct SimOptions {
     pub gnss_noise: GnssNoise,
 }
 
-/// From epoch `epoch` on, the stereo rotation C_cR^cL becomes C · Exp(rotvec).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// A knock that changes the installation from epoch `epoch` on.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Bump {
     pub epoch: u32,
+    /// The stereo rotation C_cR^cL becomes C · Exp(rotvec).
     pub rotvec_deg: [f64; 3],
+    /// The right camera's principal point moves by this (px).
+    pub right_principal_px: [f64; 2],
+    /// The bore-sight C_c^b becomes C_c^b · Exp(rotvec): the rig turns on its mount
+    /// about its own (left camera) axes; the lever arm stays.
+    pub boresight_rotvec_deg: [f64; 3],
+}
+
+impl Bump {
+    /// The stereo calibration after the bump.
+    pub fn stereo(&self, s: &StereoCalibration) -> StereoCalibration {
+        let mut b = s.clone();
+        b.rot_rl = s.rot_rl * so3::from_rotvec_deg(self.rotvec_deg);
+        let mut q = s.right.to_params();
+        q.cx += self.right_principal_px[0];
+        q.cy += self.right_principal_px[1];
+        b.right = RadialCamera::from_params(s.right.f0, s.right.cx0, s.right.cy0, &q);
+        b
+    }
+
+    /// The system calibration after the bump.
+    pub fn system(&self, s: &SystemCalibration) -> SystemCalibration {
+        SystemCalibration {
+            rot_cb: s.rot_cb * so3::from_rotvec_deg(self.boresight_rotvec_deg),
+            ..*s
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -104,6 +131,8 @@ pub struct SimTruth {
     /// The bumped calibration and the epoch it holds from, if any.
     pub bumped: Option<(u32, StereoCalibration)>,
     pub system: SystemCalibration,
+    /// The bumped system calibration and the epoch it holds from, if any.
+    pub bumped_system: Option<(u32, SystemCalibration)>,
     /// Per epoch: C_c,k^n' and X_L,k^n' in datum units (metres / scale).
     pub cameras: Vec<TruePose>,
     /// Per epoch: C_b,k^n and X_b,k^n (m).
@@ -343,6 +372,8 @@ struct Scene {
     to_right: Vec<M3>,
     left: FastCamera,
     right: FastCamera,
+    /// The right camera from an epoch on, after a bump.
+    bumped_right: Option<(usize, FastCamera)>,
     /// Metric baseline b_LR (m).
     baseline: V3,
 }
@@ -361,18 +392,18 @@ impl Scene {
     ) -> Self {
         let bumped = o
             .bump
-            .map(|b| (b.epoch, stereo.rot_rl * so3::from_rotvec_deg(b.rotvec_deg)));
+            .map(|b| (b.epoch, b.stereo(stereo), b.system(system)));
         let rigs: Vec<Rig> = (0..o.epochs)
             .map(|k| {
                 let (c_bn, x_b) = traj.body(epoch_time(o, k));
-                let rot_rl = match bumped {
-                    Some((e, r)) if k as u32 >= e => r,
-                    _ => stereo.rot_rl,
+                let (st, sy) = match &bumped {
+                    Some((e, st, sy)) if k as u32 >= *e => (st, sy),
+                    _ => (stereo, system),
                 };
                 Rig {
-                    rot: c_bn * system.rot_cb,
-                    pos: x_b + c_bn * system.lever_arm,
-                    rot_rl,
+                    rot: c_bn * sy.rot_cb,
+                    pos: x_b + c_bn * sy.lever_arm,
+                    rot_rl: st.rot_rl,
                 }
             })
             .collect();
@@ -384,6 +415,7 @@ impl Scene {
             rigs,
             left: FastCamera(stereo.left.to_params()),
             right: FastCamera(stereo.right.to_params()),
+            bumped_right: bumped.map(|(e, st, _)| (e as usize, FastCamera(st.right.to_params()))),
             baseline: [b.x, b.y, b.z],
         }
     }
@@ -405,8 +437,12 @@ impl Scene {
     fn observe(&self, j: usize, p: &V3) -> Option<[f64; 4]> {
         let pl = self.in_range(j, p).filter(in_cone)?;
         let l = in_image(self.left.project(&pl)?)?;
+        let right = match &self.bumped_right {
+            Some((e, cam)) if j >= *e => cam,
+            _ => &self.right,
+        };
         let r = in_image(
-            self.right
+            right
                 .project(&mul(&self.to_right[j], &sub(&pl, &self.baseline)))?,
         )?;
         Some([l[0], l[1], r[0], r[1]])
@@ -709,6 +745,7 @@ fn truth_document(
 ) -> Document {
     let b = stereo.baseline;
     Document {
+        drift: None,
         schema: SCHEMA.to_string(),
         t,
         epoch,
@@ -741,7 +778,10 @@ fn truth_document(
 
 fn description(o: &SimOptions) -> String {
     let bump = match o.bump {
-        Some(b) => format!("epoch {} rotvec_deg {:?}", b.epoch, b.rotvec_deg),
+        Some(b) => format!(
+            "epoch {} rotvec_deg {:?} right_principal_px {:?} boresight_rotvec_deg {:?}",
+            b.epoch, b.rotvec_deg, b.right_principal_px, b.boresight_rotvec_deg
+        ),
         None => "none".to_string(),
     };
     let gnss = match o.gnss_noise {
@@ -820,11 +860,8 @@ pub fn simulate_with_truth(o: &SimOptions) -> (Dataset, SimTruth) {
         &mut stream(o.seed, 4),
     );
 
-    let bumped = o.bump.map(|b| {
-        let mut s = stereo.clone();
-        s.rot_rl = stereo.rot_rl * so3::from_rotvec_deg(b.rotvec_deg);
-        (b.epoch, s)
-    });
+    let bumped = o.bump.map(|b| (b.epoch, b.stereo(&stereo)));
+    let bumped_system = o.bump.map(|b| (b.epoch, b.system(&system)));
     let last_epoch = o.epochs.saturating_sub(1) as u64;
     let final_stereo = match &bumped {
         Some((k, s)) if (*k as u64) <= last_epoch => s,
@@ -851,6 +888,7 @@ pub fn simulate_with_truth(o: &SimOptions) -> (Dataset, SimTruth) {
         stereo,
         bumped,
         system,
+        bumped_system,
         lms.iter().map(|l| Vector3::from(l.p)).collect(),
     );
     (dataset, truth)
@@ -864,6 +902,7 @@ fn sim_truth(
     stereo: StereoCalibration,
     bumped: Option<(u32, StereoCalibration)>,
     system: SystemCalibration,
+    bumped_system: Option<(u32, SystemCalibration)>,
     landmarks: Vec<Vector3<f64>>,
 ) -> SimTruth {
     let (rot0, x0) = scene
@@ -888,6 +927,7 @@ fn sim_truth(
         stereo,
         bumped,
         system,
+        bumped_system,
         cameras,
         bodies,
         rot_nprime_to_n: rot0,

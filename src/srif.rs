@@ -143,6 +143,11 @@ impl Srif {
         }
     }
 
+    /// Process noise on the states `first..first + sigma.len()` (see [`add_noise`]).
+    pub fn add_noise(&mut self, first: usize, sigma: &[f64]) {
+        add_noise(&mut self.r, first, sigma);
+    }
+
     /// Marginal covariance of the calibration block: (R_cc^T R_cc)^-1 from the trailing block.
     pub fn calib_covariance(&self) -> SMatrix<f64, CALIB_DIM, CALIB_DIM> {
         let rcc: SMatrix<f64, CALIB_DIM, CALIB_DIM> = self
@@ -173,6 +178,41 @@ impl Srif {
     }
 }
 
+/// Process noise on the states `first..first + sigma.len()` of a square-root information
+/// factor [R | z] (n × n+1): x ← x + w with w ~ N(0, diag(σ²)), which re-opens their
+/// uncertainty. The square-root time update: stack the noise prior and the factor in the
+/// variables (w, x_new) — R·x_old = z with x_old = x_new − E·w —, triangularise, and drop
+/// w's rows (marginalise it). Allocates: it runs when a drift has been detected, never
+/// per epoch.
+pub fn add_noise<const R: usize, const C: usize>(
+    r: &mut SMatrix<f64, R, C>,
+    first: usize,
+    sigma: &[f64],
+) {
+    let (n, q) = (R, sigma.len());
+    assert!(C == n + 1 && first + q <= n);
+    let mut m = nalgebra::DMatrix::<f64>::zeros(q + n, q + C);
+    for (k, s) in sigma.iter().enumerate() {
+        m[(k, k)] = 1.0 / s;
+    }
+    for i in 0..n {
+        for k in 0..q {
+            m[(q + i, k)] = -r[(i, first + k)];
+        }
+        for j in 0..C {
+            m[(q + i, q + j)] = r[(i, j)];
+        }
+    }
+    let t = m.qr().unpack_r();
+    for i in 0..n {
+        // a row may be negated freely: keep the diagonal positive
+        let sign = if t[(q + i, q + i)] < 0.0 { -1.0 } else { 1.0 };
+        for j in 0..C {
+            r[(i, j)] = if j < i { 0.0 } else { sign * t[(q + i, q + j)] };
+        }
+    }
+}
+
 /// Dot product with eight independent partial sums: a plain `sum()` is one serial chain
 /// of additions (floating point is not reassociated), this lets the compiler use SIMD.
 #[inline]
@@ -198,6 +238,35 @@ mod tests {
     use super::*;
     use nalgebra::DMatrix;
     use rand::{Rng, SeedableRng};
+
+    /// Process noise adds its variance to the covariance and keeps the estimate.
+    #[test]
+    fn add_noise_adds_variance_and_keeps_the_solution() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut f = Srif::from_sigmas(&StateVec::from_element(0.7));
+        let mut block = SMatrix::<f64, 90, NA>::from_fn(|_, _| rng.gen_range(-1.0..1.0));
+        f.merge(&mut block, 90, 0);
+        let dense = |f: &Srif| {
+            let r = DMatrix::from_fn(N, N, |i, j| f.r[(i, j)]);
+            let inv = r.clone().try_inverse().unwrap();
+            (&inv * inv.transpose(), f.solve())
+        };
+        let (p0, x0) = dense(&f);
+        let sigma = [0.3, 0.01, 2.0];
+        f.add_noise(CALIB + 4, &sigma);
+        let (p1, x1) = dense(&f);
+        for i in 0..N {
+            assert!((x1[i] - x0[i]).abs() < 1e-9 * (1.0 + x0[i].abs()));
+            for j in 0..N {
+                let mut want = p0[(i, j)];
+                if i == j && (CALIB + 4..CALIB + 7).contains(&i) {
+                    want += sigma[i - CALIB - 4].powi(2);
+                }
+                assert!((p1[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()), "{i} {j}");
+            }
+            assert!(f.r[(i, i)] > 0.0);
+        }
+    }
 
     /// Merging random rows equals the normal-equation solution of the stacked system.
     #[test]

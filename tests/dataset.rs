@@ -81,6 +81,7 @@ fn document(system: bool) -> Document {
         k3: 2e-19,
     };
     Document {
+        drift: None,
         schema: SCHEMA.to_string(),
         t: 123.4,
         epoch: 91,

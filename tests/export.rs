@@ -42,6 +42,7 @@ fn paper_doc(with_system: bool) -> Document {
         }
     });
     Document {
+        drift: None,
         schema: SCHEMA.to_string(),
         t: 0.0,
         epoch: 0,

@@ -155,6 +155,7 @@ fn noise_free_rows_are_consistent_with_the_true_cameras_and_poses() {
         bump: Some(Bump {
             epoch: 40,
             rotvec_deg: [0.3, -0.2, 0.1],
+            ..Bump::default()
         }),
         ..small(3)
     };
@@ -283,6 +284,7 @@ fn bump_changes_the_truth_rotation() {
     let bump = Bump {
         epoch: 50,
         rotvec_deg: [0.0, 0.0, 0.2],
+        ..Bump::default()
     };
     let o = SimOptions {
         points_per_epoch: 20,

@@ -5,6 +5,11 @@
 //! YUYV or MJPEG converts into the caller's buffer. The caller owns the buffer: a
 //! source writes into it and never allocates per frame in the steady state.
 
+pub mod dataset;
+pub mod pgm;
+pub mod synthetic;
+pub mod v4l2;
+
 use std::fmt;
 use std::time::Duration;
 

@@ -311,7 +311,7 @@ fn triangularise<const R: usize, const C: usize>(m: &mut SMatrix<f64, R, C>, nco
     }
 }
 
-fn upper_inverse<const D: usize>(r: &SMatrix<f64, D, D>) -> Option<SMatrix<f64, D, D>> {
+pub fn upper_inverse<const D: usize>(r: &SMatrix<f64, D, D>) -> Option<SMatrix<f64, D, D>> {
     if (0..D).any(|i| r[(i, i)] == 0.0 || !r[(i, i)].is_finite()) {
         return None;
     }
@@ -347,6 +347,15 @@ impl Filter {
         self.rot_cb = so3::orthonormalize(&(self.rot_cb * exp(&d.fixed_rows::<3>(3).into_owned())));
         self.ln_scale += d[6];
     }
+}
+
+/// `b ⊟ a` in the state order of the step-2 parameters (bore-sight in the camera frame).
+pub fn param_difference(b: &SystemCalibration, a: &SystemCalibration) -> ParamVec {
+    let mut d = ParamVec::zeros();
+    d.fixed_rows_mut::<3>(0).copy_from(&(b.lever_arm - a.lever_arm));
+    d.fixed_rows_mut::<3>(3).copy_from(&log(&(a.rot_cb.transpose() * b.rot_cb)));
+    d[6] = (b.scale / a.scale).ln();
+    d
 }
 
 /// Marginal covariance of p from its (upper-triangular) information factor.
@@ -781,6 +790,27 @@ impl SystemEstimator {
         })
     }
 
+    /// The parameters (lever arm, bore-sight, ln scale) and their marginal square-root
+    /// information, for drift monitoring: a difference of two states is
+    /// [`param_difference`]. None while initialising.
+    pub fn param_state(&self) -> Option<(SystemCalibration, SMatrix<f64, NP, NP>)> {
+        let f = self.filter.as_ref()?;
+        let cal = SystemCalibration {
+            lever_arm: f.la,
+            rot_cb: f.rot_cb,
+            scale: f.ln_scale.exp(),
+        };
+        Some((cal, f.p_block().0))
+    }
+
+    /// Re-opens parameters `first..first + sigma.len()` (state order, internal units) by
+    /// process noise: after a detected drift of the installation.
+    pub fn reopen(&mut self, first: usize, sigma: &[f64]) {
+        if let Some(f) = self.filter.as_mut() {
+            crate::srif::add_noise(&mut f.r, NE + first, sigma);
+        }
+    }
+
     /// The carried GPS/INS error state (estimate and marginal 1σ: N, E, D (m), roll,
     /// pitch, heading (rad)) at the time of the last merged epoch: a diagnostic.
     pub fn carried_error(&self) -> Option<(f64, [f64; NE], [f64; NE])> {
@@ -1029,5 +1059,53 @@ mod tests {
         }
         // AᵀA is invariant under the orthogonal transformation
         assert!((a.transpose() * a - m.transpose() * m).norm() < 1e-12);
+    }
+}
+
+impl SystemEstimator {
+    /// Everything needed to continue after a restart ([`crate::persist`]).
+    pub fn snapshot(&self) -> crate::persist::SystemState {
+        use crate::persist::{PairState, SystemFilterState, flat9};
+        crate::persist::SystemState {
+            pairs: self.buffer.iter().map(PairState::of).collect(),
+            filter: self.filter.as_ref().map(|f| SystemFilterState {
+                r: f.r.as_slice().to_vec(),
+                carried: f.carried,
+                lever_arm: f.la.into(),
+                rot_cb: flat9(&f.rot_cb),
+                ln_scale: f.ln_scale,
+                prior_lever_arm: f.prior_la.into(),
+                prior_rot_cb: flat9(&f.prior_rot),
+                prior_ln_scale: f.prior_ln_scale,
+                prior_sigma: f.prior_sigma.into(),
+                kron: f.kron.as_slice().to_vec(),
+                used: f.used,
+                rejected: f.rejected,
+            }),
+        }
+    }
+
+    /// The estimator a snapshot describes, continuing under `cfg` (today's
+    /// configuration: the priors already merged are in the snapshot).
+    pub fn restore(cfg: SystemConfig, s: &crate::persist::SystemState) -> Result<Self, String> {
+        use crate::persist::mat9;
+        s.check()?;
+        let mut e = SystemEstimator::new(cfg);
+        e.buffer.extend(s.pairs.iter().map(|p| p.pair()));
+        e.filter = s.filter.as_ref().map(|f| Filter {
+            r: Persistent::from_column_slice(&f.r),
+            carried: f.carried,
+            la: Vector3::from(f.lever_arm),
+            rot_cb: mat9(&f.rot_cb),
+            ln_scale: f.ln_scale,
+            prior_la: Vector3::from(f.prior_lever_arm),
+            prior_rot: mat9(&f.prior_rot_cb),
+            prior_ln_scale: f.prior_ln_scale,
+            prior_sigma: ParamVec::from(f.prior_sigma),
+            kron: SMatrix::from_column_slice(&f.kron),
+            used: f.used,
+            rejected: f.rejected,
+        });
+        Ok(e)
     }
 }

@@ -1,0 +1,378 @@
+//! One epoch of the whole calibration, as the offline run and the daemon both do it:
+//! step 1, the drift monitors and their re-opening, step 2 on the poses step 1 has
+//! finished with, the health state, and the calibration document. Pure: the caller
+//! brings the rows, the epoch time and the sensor flags.
+
+use crate::calib::StereoCalibration;
+use crate::camera::RadialCamera;
+use crate::dataset::Row;
+use crate::document::{Document, DriftDoc, HealthState};
+use crate::drift::{Group, GroupStat, JumpTest, ScoreTest};
+use crate::so3;
+use crate::estimator::{Config, EpochReport, Estimator};
+use crate::health::{DriftNews, HealthLimits, HealthMachine, assess};
+use crate::camera::NI;
+use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, RIGHT};
+use crate::report::{document, sigma_summary};
+use crate::state::calib_difference;
+use crate::system::filter::{EpochPair, NP, param_difference};
+use crate::system::{GpsInsTrack, SystemConfig, SystemEstimator};
+use heapless::Deque;
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// Step 1's groups, in the calibration block's layout order.
+pub const STEREO_GROUPS: [Group; 3] = [
+    Group {
+        name: "left intrinsics",
+        flag: "DRIFT_INTRINSICS",
+        first: LEFT - CALIB,
+        len: NI,
+    },
+    Group {
+        name: "right intrinsics",
+        flag: "DRIFT_INTRINSICS",
+        first: RIGHT - CALIB,
+        len: NI,
+    },
+    Group {
+        name: "stereo baseline and rotation",
+        flag: "DRIFT_STEREO",
+        first: BASELINE - CALIB,
+        len: 5,
+    },
+];
+
+/// Step 2's group: the bore-sight (a knock turns a camera on its mount far more than it
+/// moves it, and the lever arm is often partly unobserved).
+pub const SYSTEM_GROUPS: [Group; 1] = [Group {
+    name: "bore-sight",
+    flag: "DRIFT_BORESIGHT",
+    first: 3,
+    len: 3,
+}];
+
+#[derive(Clone, Copy, Debug)]
+pub struct DriftConfig {
+    pub enabled: bool,
+    /// Epochs summed by the sliding test.
+    pub window: usize,
+    /// False-alarm probability per epoch and group.
+    pub alpha: f64,
+    /// A detected group is re-opened with process noise of this fraction of its prior 1σ.
+    pub reopen_fraction: f64,
+}
+
+impl Default for DriftConfig {
+    /// α = 1e-9: over 27,000 epochs × 4 groups the union bound allows 1e-4 false alarms
+    /// if the statistics were exactly χ²; the margin is for their heavier real tails.
+    fn default() -> Self {
+        DriftConfig {
+            enabled: true,
+            window: 8,
+            alpha: 1e-9,
+            reopen_fraction: 0.25,
+        }
+    }
+}
+
+/// Step 2 beside step 1: fed with each pose as it leaves step 1's window.
+struct Step2 {
+    track: GpsInsTrack,
+    estimator: SystemEstimator,
+    drift: ScoreTest<NP, 1>,
+    jump: JumpTest,
+}
+
+pub struct Calibrator {
+    est: Estimator<RadialCamera>,
+    step2: Option<Step2>,
+    drift: ScoreTest<CALIB_DIM, 3>,
+    drift_cfg: DriftConfig,
+    health: HealthMachine,
+    limits: HealthLimits,
+    /// Epoch times for step 2, which gets a pose only when step 1 has finished with it.
+    times: Deque<(u32, f64), 32>,
+    /// Recent documents: "before" of a drift is the one at the start of the window.
+    history: Deque<Document, 17>,
+    drift_doc: Option<DriftDoc>,
+    /// The last epoch's per-group statistics (step 1's three, then step 2's).
+    pub stats: [GroupStat; 4],
+}
+
+impl Calibrator {
+    pub fn new(
+        init: StereoCalibration,
+        cfg: Config,
+        system: Option<(GpsInsTrack, SystemConfig)>,
+        drift_cfg: DriftConfig,
+    ) -> Self {
+        Self::from_estimator(Estimator::new(init, cfg), system, drift_cfg)
+    }
+
+    pub fn from_estimator(
+        est: Estimator<RadialCamera>,
+        system: Option<(GpsInsTrack, SystemConfig)>,
+        drift_cfg: DriftConfig,
+    ) -> Self {
+        Calibrator {
+            est,
+            step2: system.map(|(track, cfg)| Step2 {
+                track,
+                estimator: SystemEstimator::new(cfg),
+                drift: ScoreTest::new(SYSTEM_GROUPS, drift_cfg.window, 2 * drift_cfg.window, drift_cfg.alpha),
+                jump: JumpTest::new(drift_cfg.alpha),
+            }),
+            drift: ScoreTest::new(STEREO_GROUPS, drift_cfg.window, 2 * drift_cfg.window, drift_cfg.alpha),
+            drift_cfg,
+            health: HealthMachine::default(),
+            limits: HealthLimits::default(),
+            times: Deque::new(),
+            history: Deque::new(),
+            drift_doc: None,
+            stats: [GroupStat::default(); 4],
+        }
+    }
+
+    pub fn estimator(&self) -> &Estimator<RadialCamera> {
+        &self.est
+    }
+
+    /// Step 1's and step 2's estimators, e.g. to save them.
+    pub fn into_parts(self) -> (Estimator<RadialCamera>, Option<SystemEstimator>) {
+        (self.est, self.step2.map(|s| s.estimator))
+    }
+
+    /// Replaces step 2's estimator (a resumed one); no effect without step 2's inputs.
+    pub fn with_system_estimator(mut self, estimator: SystemEstimator) -> Self {
+        if let Some(s2) = self.step2.as_mut() {
+            s2.estimator = estimator;
+        }
+        self
+    }
+
+    pub fn system_estimator(&self) -> Option<&SystemEstimator> {
+        self.step2.as_ref().map(|s| &s.estimator)
+    }
+
+    /// One epoch: its rows, its time on the GPS/INS clock, and the flags the sensors
+    /// raise (`GNSS_TIMEOUT`, `CAMERA_TIMEOUT`, `TIME_SYNC`, …), which hold the state out
+    /// of `CALIBRATED`.
+    pub fn epoch(
+        &mut self,
+        index: u32,
+        t: f64,
+        rows: &[Row],
+        sensor_flags: &[&str],
+    ) -> (Document, EpochReport) {
+        let before = (self.est.calibration().clone(), self.est.calib_sqrt_information());
+        let mut rep = self.est.process(index, rows);
+        let mut detected: heapless::Vec<&'static str, 4> = heapless::Vec::new();
+        if finite(&self.est) && !rep.stats.diverged && index >= 2 {
+            self.monitor_stereo(&before.0, &before.1, rows, &mut rep, &mut detected);
+        }
+        let cov = self.est.calib_covariance();
+        let finite = finite(&self.est);
+        if self.times.is_full() {
+            self.times.pop_front();
+        }
+        let _ = self.times.push_back((index, t));
+        let mut health = assess(&rep.stats, &sigma_summary(&cov), finite, &self.limits);
+        health.flags.extend(sensor_flags.iter().map(|f| f.to_string()));
+        if !sensor_flags.is_empty() && health.state == HealthState::Calibrated {
+            health.state = HealthState::Degraded;
+        }
+        let mut doc = document(self.est.calibration(), &cov, t, index, health);
+        let gnss_ok = !sensor_flags.contains(&"GNSS_TIMEOUT");
+        if gnss_ok {
+            self.push_step2(&rep, &mut detected);
+        }
+        self.fill_system(&mut doc);
+        doc.health = self.health.step(doc.health, DriftNews { detected: &detected });
+        self.track_drift(&mut doc, &detected);
+        if self.history.is_full() {
+            self.history.pop_front();
+        }
+        let _ = self.history.push_back(doc.clone());
+        (doc, rep)
+    }
+
+    /// Step 1's score tests; a group that alarms is re-opened now.
+    fn monitor_stereo(
+        &mut self,
+        prior: &StereoCalibration,
+        r_prior: &SMatrix<f64, CALIB_DIM, CALIB_DIM>,
+        rows: &[Row],
+        rep: &mut EpochReport,
+        detected: &mut heapless::Vec<&'static str, 4>,
+    ) {
+        let info = r_prior.transpose() * r_prior;
+        let delta = calib_difference(self.est.calibration(), prior).into();
+        let stats = self
+            .drift
+            .observe(&info, &self.est.calib_covariance(), &delta);
+        self.stats[..3].copy_from_slice(&stats);
+        if !self.drift_cfg.enabled {
+            return;
+        }
+        // One change often alarms several correlated groups (a right-camera principal
+        // point shift and a stereo rotation about y move the right image alike): re-open
+        // every group that alarms, and redo the epoch so its pull leaves the others.
+        let prior_sigma = self.est.config().prior_sigma;
+        let mut sigma = SVector::<f64, CALIB_DIM>::zeros();
+        for (_, g) in STEREO_GROUPS.iter().enumerate().filter(|(k, _)| stats[*k].alarm) {
+            for i in g.first..g.first + g.len {
+                sigma[i] = self.drift_cfg.reopen_fraction * prior_sigma[i];
+            }
+            if !detected.contains(&g.flag) {
+                let _ = detected.push(g.flag);
+            }
+        }
+        if !detected.is_empty() {
+            rep.stats = self.est.redo_reopened(rows, &sigma);
+            self.drift.reset();
+        }
+    }
+
+    /// Hands step 2 the pose step 1 has finished with, and tests the mounting for drift.
+    fn push_step2(&mut self, rep: &EpochReport, detected: &mut heapless::Vec<&'static str, 4>) {
+        let (Some(s2), Some(fp)) = (self.step2.as_mut(), rep.finalised.as_ref()) else {
+            return;
+        };
+        let t = |k: u32| self.times.iter().find(|(e, _)| *e == k).map(|(_, t)| *t);
+        let (Some(t0), Some(t1)) = (t(fp.epoch), t(fp.epoch + 1)) else {
+            return;
+        };
+        // Only a fully observed bore-sight is tested: releasing a held direction moves
+        // the estimate in a way no linear test expects.
+        let observed = |s: &SystemEstimator| {
+            s.estimate()
+                .is_some_and(|e| e.observed[3..6].iter().all(|&o| o))
+        };
+        let before = observed(&s2.estimator)
+            .then(|| s2.estimator.param_state())
+            .flatten();
+        let Some(pair) = EpochPair::from_final_pose(fp, t0, t1, &s2.track) else {
+            return;
+        };
+        let jumped = s2.estimator.param_state().is_some_and(|(c, _)| {
+            let (e, sigma) = rotation_residual(&pair, &c.rot_cb);
+            s2.jump.observe(e, sigma)
+        });
+        s2.estimator.push(&pair);
+        if jumped {
+            self.reopen_boresight(detected);
+            return;
+        }
+        let Some(s2) = self.step2.as_mut() else {
+            return;
+        };
+        if !observed(&s2.estimator) {
+            s2.drift.reset();
+            return;
+        }
+        let (Some((cal0, r0)), Some((cal1, _))) = (before, s2.estimator.param_state()) else {
+            return;
+        };
+        let cov_post = param_covariance(s2);
+        let stats = s2
+            .drift
+            .observe(&(r0.transpose() * r0), &cov_post, &param_difference(&cal1, &cal0));
+        self.stats[3] = stats[0];
+        if stats[0].alarm {
+            self.reopen_boresight(detected);
+        }
+    }
+
+    fn reopen_boresight(&mut self, detected: &mut heapless::Vec<&'static str, 4>) {
+        let Some(s2) = self.step2.as_mut().filter(|_| self.drift_cfg.enabled) else {
+            return;
+        };
+        let g = SYSTEM_GROUPS[0];
+        let prior = s2.estimator.estimate().map_or([0.0; NP], |e| e.prior_sigma);
+        let sigma: [f64; 3] =
+            core::array::from_fn(|i| self.drift_cfg.reopen_fraction * prior[g.first + i]);
+        s2.estimator.reopen(g.first, &sigma);
+        s2.drift.reset();
+        s2.jump.reset();
+        let _ = detected.push(g.flag);
+    }
+
+    fn fill_system(&self, doc: &mut Document) {
+        let Some(e) = self.step2.as_ref().and_then(|s| s.estimator.estimate()) else {
+            return;
+        };
+        doc.system = Some(e.to_system_doc());
+        if e.low_excitation {
+            // never CALIBRATED while a needed direction is not observed
+            doc.health.flags.push("LOW_EXCITATION".into());
+            if doc.health.state == HealthState::Calibrated {
+                doc.health.state = HealthState::Converging;
+            }
+        }
+    }
+
+    /// Opens a drift report at detection (with the values from the start of the window)
+    /// and closes it with the re-converged values.
+    fn track_drift(&mut self, doc: &mut Document, detected: &[&'static str]) {
+        if !detected.is_empty() {
+            let start = self.history.len().saturating_sub(self.drift_cfg.window);
+            let before = self.history.iter().nth(start).unwrap_or(doc).values();
+            let mut groups: Vec<String> = detected.iter().map(|s| s.to_string()).collect();
+            if let Some(open) = self.drift_doc.as_ref().filter(|d| d.after.is_none()) {
+                for g in &open.groups {
+                    if !groups.contains(g) {
+                        groups.push(g.clone());
+                    }
+                }
+            }
+            eprintln!(
+                "srecal: epoch {}: drift detected ({}); the groups are re-opened",
+                doc.epoch,
+                groups.join(", ")
+            );
+            self.drift_doc = Some(DriftDoc {
+                groups,
+                detected_epoch: doc.epoch,
+                before,
+                after: None,
+            });
+        } else if let Some(d) = self.drift_doc.as_mut() {
+            if d.after.is_some() {
+                self.drift_doc = None; // reported once with its after-values
+            } else if !self.health.recalibrating() {
+                d.after = Some(doc.values());
+                eprintln!(
+                    "srecal: epoch {}: re-converged after the drift of epoch {}",
+                    doc.epoch, d.detected_epoch
+                );
+            }
+        }
+        doc.drift = self.drift_doc.clone();
+    }
+}
+
+/// e = log(B̂ᵀ · Ĉ_c^bᵀ ΔC_b Ĉ_c^b): the pair's camera rotation increment against the
+/// body's seen through the bore-sight (camera frame at t1), and step 1's 1σ of it.
+fn rotation_residual(pair: &EpochPair, rot_cb: &Matrix3<f64>) -> ([f64; 3], [f64; 3]) {
+    let body = pair.nav0.rot_bn.transpose() * pair.nav1.rot_bn;
+    let e = so3::log(&(pair.rot_rel.transpose() * rot_cb.transpose() * body * rot_cb));
+    (
+        [e.x, e.y, e.z],
+        core::array::from_fn(|i| pair.cov[(i, i)].max(0.0).sqrt()),
+    )
+}
+
+fn finite(est: &Estimator<RadialCamera>) -> bool {
+    est.calib_covariance().iter().all(|x| x.is_finite())
+        && est.calibration().baseline.iter().all(|x| x.is_finite())
+}
+
+/// Step 2's marginal parameter covariance in state order (internal units).
+fn param_covariance(s2: &Step2) -> SMatrix<f64, NP, NP> {
+    let Some((_, r)) = s2.estimator.param_state() else {
+        return SMatrix::from_element(f64::NAN);
+    };
+    crate::system::filter::upper_inverse(&r)
+        .map(|inv| inv * inv.transpose())
+        .unwrap_or_else(|| SMatrix::from_element(f64::NAN))
+}

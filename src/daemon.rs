@@ -1,0 +1,515 @@
+//! `srecal run`, `srecal replay` and `srecal record`: the pipeline put together from a
+//! configuration file, from a recording, or writing one.
+
+use crate::calib::{Nominal, StereoCalibration};
+use crate::calibrator::{Calibrator, DriftConfig};
+use crate::capture::dataset::{DatasetSource, Side as DsSide, write_image};
+use crate::capture::synthetic::{self, Pacing, PairOptions, SyntheticConfig};
+use crate::capture::v4l2::V4l2Source;
+use crate::capture::{CaptureError, FrameBuf, FrameMeta, FrameSource};
+use crate::config::{CameraDevice, Config};
+use crate::dataset::{Dataset, DatasetInfo, Epoch as DsEpoch, GpsIns};
+use crate::offline::{PriorSigmas, nominal_calibration, system_inputs};
+use crate::pipeline::{
+    Backpressure, DatasetRows, Epoch, FeatureInput, GnssInput, Inputs, NoFeatures, NullSink,
+    Pipeline, Settings, Sink, Summary, TimeSource,
+};
+use crate::system::{GpsInsTrack, SystemConfig};
+use nalgebra::{Matrix3, Vector3};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A camera `device` of this name is the synthetic test pattern (bring-up, benches).
+pub const SYNTHETIC_DEVICE: &str = "synthetic";
+
+type Result<T> = std::result::Result<T, String>;
+
+/// Step 1 (and the drift monitors) from the configuration's nominal calibration and
+/// priors; step 2 needs a GPS/INS track, which only a recording has up front.
+pub fn calibrator(cfg: &Config, system: Option<(GpsInsTrack, SystemConfig)>) -> Calibrator {
+    let (nl, nr) = nominals(cfg);
+    let b = cfg.stereo.baseline_nominal_m;
+    let init = StereoCalibration {
+        left: nl.camera(),
+        right: nr.camera(),
+        baseline: Vector3::new(b[0], b[1], b[2]),
+        rot_rl: Matrix3::identity(),
+    };
+    Calibrator::new(init, estimator_config(cfg, nl.f0, nr.f0), system, DriftConfig::default())
+}
+
+fn nominals(cfg: &Config) -> (Nominal, Nominal) {
+    let n = |[f0, cx0, cy0]: [f64; 3]| Nominal { f0, cx0, cy0 };
+    (n(cfg.camera.left()), n(cfg.camera.right()))
+}
+
+fn estimator_config(cfg: &Config, f0l: f64, f0r: f64) -> crate::estimator::Config {
+    let mode = cfg.mode();
+    let mut c = crate::estimator::Config::new(mode, cfg.estimator.pixel_sigma, cfg.prior.internal(f0l, f0r));
+    c.gate_p = cfg.estimator.gate_p;
+    if mode == crate::estimator::Mode::Paper {
+        c.geometry.min_parallax = 0.0; // as offline::config
+    }
+    c
+}
+
+/// A camera of the configuration: V4L2, or the synthetic pattern by name.
+fn open_cameras(cfg: &Config) -> Result<(Box<dyn FrameSource>, Box<dyn FrameSource>)> {
+    let (l, r) = (&cfg.cameras.left, &cfg.cameras.right);
+    if l.device == SYNTHETIC_DEVICE || r.device == SYNTHETIC_DEVICE {
+        let (a, b) = synthetic::pair(
+            SyntheticConfig {
+                width: l.width,
+                height: l.height,
+                fps: l.fps,
+                pacing: Pacing::RealTime,
+                start_ns: None,
+                ..SyntheticConfig::default()
+            },
+            PairOptions {
+                offset_ns: 200_000,
+                jitter_ns: 100_000,
+                disparity_px: 8,
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        return Ok((Box::new(a), Box::new(b)));
+    }
+    let open = |c: &CameraDevice, side: &str| {
+        V4l2Source::open(c).map_err(|e| format!("cameras.{side}: {e}"))
+    };
+    Ok((Box::new(open(l, "left")?), Box::new(open(r, "right")?)))
+}
+
+/// Waits for the end of a replay or for SIGINT/SIGTERM, then joins.
+fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
+    let stop = p.stop_flag();
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone())
+            .map_err(|e| format!("cannot install the signal handler: {e}"))?;
+    }
+    while !p.is_finished() {
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("srecal: stopping: draining the pipeline, saving the state, flushing the outputs");
+            break;
+        }
+        progress(&p);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    p.stop();
+    Ok(p.join())
+}
+
+/// `srecal run`: the cameras and the GPS/INS receiver of the configuration, until
+/// SIGINT/SIGTERM.
+pub fn run(cfg: &Config) -> Result<Summary> {
+    let (left, right) = open_cameras(cfg)?;
+    let sink = crate::output::Outputs::open(&cfg.outputs).map_err(|e| e.to_string())?;
+    let path = crate::persist::state_path(&cfg.persistence);
+    let session = crate::persist::Session::open(&path, cfg.persistence.save_every_s)?;
+    let calibrator = match cfg.persistence.resume.then(|| session.resume(nominals(cfg))).flatten() {
+        Some(saved) => {
+            let (nl, nr) = nominals(cfg);
+            crate::persist::resume_calibrator(&saved, estimator_config(cfg, nl.f0, nr.f0), None, DriftConfig::default())
+        }
+        None => calibrator(cfg, None),
+    };
+    eprintln!(
+        "srecal: running: cameras {} / {}, GPS/INS {}; step 2 needs a GPS/INS track up front and runs in replays only",
+        left.name(),
+        right.name(),
+        cfg.gnss.port
+    );
+    let p = Pipeline::start(
+        Inputs {
+            left,
+            right,
+            gnss: GnssInput::Serial(cfg.gnss.serial_config()),
+            features: Box::new(NoFeatures),
+            calibrator,
+            sink: Box::new(sink),
+            persistence: Some(session),
+            nav_tap: None,
+        },
+        Settings::from_config(cfg),
+    );
+    wait(p, |_| {})
+}
+
+/// A replay's frames, rows, GPS/INS and calibrator, by layout.
+struct Recording {
+    left: Box<dyn FrameSource>,
+    right: Box<dyn FrameSource>,
+    frames: usize,
+    features: Box<dyn FeatureInput>,
+    gnss: Vec<GpsIns>,
+    calibrator: Calibrator,
+    size: (u32, u32),
+    what: String,
+}
+
+/// `srecal replay`: a srecal dataset folder, a KITTI raw drive or an EuRoC (ASL) sequence
+/// through the pipeline; documents to `sink`. `realtime`: at the recorded pace,
+/// dropping like the vehicle would; else as fast as it goes, nothing dropped.
+pub fn replay(path: &Path, realtime: bool, progress: bool, sink: Box<dyn Sink>) -> Result<Summary> {
+    let rec = open_recording(path, realtime)?;
+    eprintln!("srecal: replaying {} ({} frames)", rec.what, rec.frames);
+    let settings = Settings {
+        time: TimeSource::Recorded,
+        backpressure: if realtime {
+            Backpressure::DropOldest
+        } else {
+            Backpressure::Block
+        },
+        expect_gnss: !rec.gnss.is_empty(),
+        frame_size: rec.size,
+        // a recording's own gaps are what they are: no waiting for data that will not come
+        gnss_wait: Duration::ZERO,
+        status_every: Duration::from_secs(3600),
+        pair_tolerance_ns: 1_000_000,
+        ..Settings::default()
+    };
+    let p = Pipeline::start(
+        Inputs {
+            left: rec.left,
+            right: rec.right,
+            gnss: GnssInput::Recorded(rec.gnss),
+            features: rec.features,
+            calibrator: rec.calibrator,
+            sink,
+            persistence: None,
+            nav_tap: None,
+        },
+        settings,
+    );
+    let total = rec.frames as u64;
+    let mut last_draw = Instant::now();
+    let summary = wait(p, |p| {
+        if progress && last_draw.elapsed() > Duration::from_millis(200) {
+            last_draw = Instant::now();
+            draw_progress(p.progress().0, total);
+        }
+    })?;
+    if progress {
+        draw_progress(summary.epochs, total);
+        eprintln!();
+    }
+    Ok(summary)
+}
+
+fn draw_progress(done: u64, total: u64) {
+    let width = 40;
+    let filled = (done.min(total) * width / total.max(1)) as usize;
+    eprint!(
+        "\r[{}{}] {done}/{total} epochs",
+        "#".repeat(filled),
+        ".".repeat(width as usize - filled)
+    );
+}
+
+fn open_recording(path: &Path, realtime: bool) -> Result<Recording> {
+    if path.join("dataset.toml").is_file() {
+        return srecal_dataset(path, realtime);
+    }
+    if path.join("oxts").is_dir() || path.join("image_00").is_dir() {
+        return kitti(path, realtime);
+    }
+    for mav0 in [path.to_path_buf(), path.join("mav0")] {
+        if mav0.join("cam0").is_dir() {
+            return euroc(&mav0, realtime);
+        }
+    }
+    Err(format!(
+        "{}: not a recording srecal knows: expected a srecal dataset (dataset.toml), a KITTI raw drive \
+         (…_drive_NNNN_sync with image_00/ and oxts/) or an EuRoC sequence (mav0/ with cam0/)",
+        path.display()
+    ))
+}
+
+fn srecal_dataset(dir: &Path, realtime: bool) -> Result<Recording> {
+    let ds = Dataset::read(dir).map_err(|e| e.to_string())?;
+    let pacing = if realtime { Pacing::RealTime } else { Pacing::Unpaced };
+    let images = |side| DatasetSource::open(dir, side).map(|s| s.with_pacing(pacing));
+    let (left, right): (Box<dyn FrameSource>, Box<dyn FrameSource>) =
+        match (images(DsSide::Left), images(DsSide::Right)) {
+            (Ok(l), Ok(r)) => (Box::new(l), Box::new(r)),
+            // a dataset without images (simulated): the epochs alone, rows beside them
+            _ => {
+                let times: Vec<(u32, f64)> = ds.epochs.iter().map(|e| (e.index, e.t)).collect();
+                let (w, h) = (ds.info.width, ds.info.height);
+                (
+                    Box::new(ListSource::new("dataset epochs (left)", times.clone(), w, h, realtime)),
+                    Box::new(ListSource::new("dataset epochs (right)", times, w, h, realtime)),
+                )
+            }
+        };
+    let mode = crate::estimator::Mode::Full;
+    let calibrator = Calibrator::new(
+        nominal_calibration(&ds),
+        crate::offline::config(&ds, mode, &PriorSigmas::default()),
+        system_inputs(&ds),
+        DriftConfig::default(),
+    );
+    Ok(Recording {
+        left,
+        right,
+        frames: ds.epochs.len(),
+        features: Box::new(DatasetRows::new(ds.rows.clone())),
+        gnss: ds.gpsins.clone(),
+        calibrator,
+        size: (ds.info.width, ds.info.height),
+        what: format!("srecal dataset {}", dir.display()),
+    })
+}
+
+fn kitti(dir: &Path, realtime: bool) -> Result<Recording> {
+    let d = crate::replay::kitti::read(dir).map_err(|e| e.to_string())?;
+    let k = &d.calib;
+    let times: Vec<(u32, f64)> = d.frames.iter().map(|f| (f.index, f.t)).collect();
+    let cfg = Config {
+        camera: crate::config::CameraNominal {
+            f0: k.fx,
+            cx0: k.cx,
+            cy0: k.cy,
+            ..Default::default()
+        },
+        stereo: crate::config::Stereo {
+            baseline_nominal_m: [k.baseline_m, 0.0, 0.0],
+        },
+        ..Config::default()
+    };
+    let system = GpsInsTrack::new(&d.gpsins).ok().map(|t| (t, SystemConfig::default()));
+    Ok(Recording {
+        left: Box::new(ListSource::new("KITTI image_00", times.clone(), k.width, k.height, realtime)),
+        right: Box::new(ListSource::new("KITTI image_01", times, k.width, k.height, realtime)),
+        frames: d.frames.len(),
+        features: Box::new(NoFeatures),
+        gnss: d.gpsins.clone(),
+        calibrator: calibrator(&cfg, system),
+        size: (k.width, k.height),
+        what: format!("KITTI raw drive {} ({})", dir.display(), d.date),
+    })
+}
+
+fn euroc(mav0: &Path, realtime: bool) -> Result<Recording> {
+    let s = crate::replay::euroc::read(mav0).map_err(|e| e.to_string())?;
+    let [fu, _fv, cu, cv] = s.cam0.intrinsics;
+    let [w, h] = s.cam0.resolution;
+    let b = s.baseline_m();
+    let cfg = Config {
+        camera: crate::config::CameraNominal {
+            f0: fu,
+            cx0: cu,
+            cy0: cv,
+            ..Default::default()
+        },
+        stereo: crate::config::Stereo {
+            baseline_nominal_m: [b.norm(), 0.0, 0.0],
+        },
+        ..Config::default()
+    };
+    let times: Vec<(u32, f64)> = s.frames.iter().map(|f| (f.index, f.t)).collect();
+    Ok(Recording {
+        left: Box::new(ListSource::new("EuRoC cam0", times.clone(), w, h, realtime)),
+        right: Box::new(ListSource::new("EuRoC cam1", times, w, h, realtime)),
+        frames: s.frames.len(),
+        features: Box::new(NoFeatures),
+        gnss: Vec::new(),
+        calibrator: calibrator(&cfg, None),
+        size: (w, h),
+        what: format!("EuRoC sequence {}", mav0.display()),
+    })
+}
+
+/// Frames of a recording by their times alone: sequence = frame index, `t_mono_ns` =
+/// t · 10⁹ (the recording's clock). Pixels are not decoded (KITTI and EuRoC images are
+/// PNG, and no front end reads them yet): the buffer is sized and left as it is.
+struct ListSource {
+    name: String,
+    times: Vec<(u32, f64)>,
+    next: usize,
+    width: u32,
+    height: u32,
+    started: Option<(Instant, f64)>,
+    realtime: bool,
+}
+
+impl ListSource {
+    fn new(name: &str, times: Vec<(u32, f64)>, width: u32, height: u32, realtime: bool) -> ListSource {
+        ListSource {
+            name: name.into(),
+            times,
+            next: 0,
+            width,
+            height,
+            started: None,
+            realtime,
+        }
+    }
+}
+
+impl FrameSource for ListSource {
+    fn next_frame(&mut self, buf: &mut FrameBuf, timeout: Duration) -> std::result::Result<FrameMeta, CaptureError> {
+        let Some(&(sequence, t)) = self.times.get(self.next) else {
+            return Err(CaptureError::End);
+        };
+        if !(t.is_finite() && t >= 0.0) {
+            self.next += 1;
+            return Err(CaptureError::Other(format!("{}: frame {sequence} has time {t}", self.name)));
+        }
+        if self.realtime {
+            let (t0, first) = *self.started.get_or_insert((Instant::now(), t));
+            let due = t0 + Duration::from_secs_f64((t - first).max(0.0));
+            let now = Instant::now();
+            if due > now + timeout {
+                std::thread::sleep(timeout);
+                return Err(CaptureError::Timeout);
+            }
+            std::thread::sleep(due.saturating_duration_since(now));
+        }
+        self.next += 1;
+        buf.resize(self.width, self.height);
+        Ok(FrameMeta {
+            sequence,
+            t_mono_ns: (t * 1e9).round() as u64,
+            width: self.width,
+            height: self.height,
+        })
+    }
+
+    fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+/// What `srecal record` wrote.
+#[derive(Clone, Debug, Default)]
+pub struct Recorded {
+    pub epochs: usize,
+    pub images: usize,
+    pub gpsins: usize,
+    pub write_errors: usize,
+    pub summary: Summary,
+}
+
+/// Writes each epoch's images and time as the pipeline delivers them.
+struct Recorder {
+    dir: PathBuf,
+    epochs: Arc<Mutex<Vec<DsEpoch>>>,
+    images: usize,
+    errors: Arc<Mutex<(usize, usize)>>,
+}
+
+impl FeatureInput for Recorder {
+    fn rows(&mut self, e: &Epoch, _: &mut Vec<crate::dataset::Row>) {
+        let mut ok = true;
+        for (side, f) in [(DsSide::Left, &e.left), (DsSide::Right, &e.right)] {
+            if let Err(err) = write_image(&self.dir, side, e.index, &f.buf) {
+                ok = false;
+                let mut errs = self.errors.lock().unwrap_or_else(|p| p.into_inner());
+                if errs.0 == 0 {
+                    eprintln!("srecal: record: {err}");
+                }
+                errs.0 += 1;
+            } else {
+                self.images += 1;
+            }
+        }
+        if ok {
+            let mut errs = self.errors.lock().unwrap_or_else(|p| p.into_inner());
+            errs.1 = self.images;
+            drop(errs);
+            self.epochs
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .push(DsEpoch { index: e.index, t: e.t });
+        }
+    }
+}
+
+/// `srecal record`: what the cameras and the GPS/INS deliver into a dataset folder
+/// (left/ and right/ PGM images, epochs.csv, gpsins.csv, dataset.toml from the
+/// configuration; tracks.csv empty), for `seconds` or until SIGINT/SIGTERM.
+pub fn record(out: &Path, cfg: &Config, seconds: Option<f64>) -> Result<Recorded> {
+    let (left, right) = open_cameras(cfg)?;
+    record_from(out, cfg, left, right, GnssInput::Serial(cfg.gnss.serial_config()), seconds)
+}
+
+/// [`record`] with the sources given (tests).
+pub fn record_from(
+    out: &Path,
+    cfg: &Config,
+    left: Box<dyn FrameSource>,
+    right: Box<dyn FrameSource>,
+    gnss: GnssInput,
+    seconds: Option<f64>,
+) -> Result<Recorded> {
+    for side in ["left", "right"] {
+        std::fs::create_dir_all(out.join(side))
+            .map_err(|e| format!("cannot create {}: {e}", out.join(side).display()))?;
+    }
+    let epochs = Arc::new(Mutex::new(Vec::new()));
+    let errors = Arc::new(Mutex::new((0, 0)));
+    let (nav_tx, nav_rx) = crossbeam_channel::bounded::<GpsIns>(1024);
+    let nav_thread = std::thread::spawn(move || nav_rx.iter().collect::<Vec<GpsIns>>());
+    let p = Pipeline::start(
+        Inputs {
+            left,
+            right,
+            gnss,
+            features: Box::new(Recorder {
+                dir: out.to_path_buf(),
+                epochs: epochs.clone(),
+                images: 0,
+                errors: errors.clone(),
+            }),
+            calibrator: calibrator(cfg, None),
+            sink: Box::new(NullSink),
+            persistence: None,
+            nav_tap: Some(nav_tx),
+        },
+        Settings {
+            // a recording keeps every frame it can write
+            ..Settings::from_config(cfg)
+        },
+    );
+    let start = Instant::now();
+    let stop = p.stop_flag();
+    let summary = wait(p, |_| {
+        if seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) {
+            stop.store(true, Ordering::SeqCst);
+        }
+    })?;
+    let gpsins = nav_thread.join().unwrap_or_default();
+    let epochs = std::mem::take(&mut *epochs.lock().unwrap_or_else(|p| p.into_inner()));
+    let (write_errors, images) = *errors.lock().unwrap_or_else(|p| p.into_inner());
+    let (nl, nr) = nominals(cfg);
+    let ds = Dataset {
+        info: DatasetInfo {
+            width: cfg.cameras.left.width,
+            height: cfg.cameras.left.height,
+            left: nl,
+            right: nr,
+            pixel_sigma: cfg.estimator.pixel_sigma,
+            baseline_nominal_m: cfg.stereo.baseline_nominal_m,
+            system: cfg.system.nominal(),
+            description: format!("recorded by srecal {} record", env!("CARGO_PKG_VERSION")),
+        },
+        epochs,
+        rows: Vec::new(),
+        gpsins,
+        truth: None,
+        skipped: Default::default(),
+    };
+    ds.write(out)
+        .map_err(|e| format!("cannot write the dataset to {}: {e}", out.display()))?;
+    Ok(Recorded {
+        epochs: ds.epochs.len(),
+        images,
+        gpsins: ds.gpsins.len(),
+        write_errors,
+        summary,
+    })
+}

@@ -1,0 +1,281 @@
+//! Stereo matching along the epipolar curve of the current calibration estimate.
+//!
+//! The ray through a pixel of one camera, at inverse depth ρ from 0 (infinity) to
+//! 1/min_depth, projects through the other camera's model (with its distortion) onto a
+//! curve. The curve is sampled at three inverse depths and interpolated as v(u) (a
+//! horizontal rig, conventions.md: the curve runs along u); SAD is scored over a band
+//! of ± `band` rows about it, refined to sub-pixel, and checked by matching back from the
+//! right image to the left along the reverse curve (left-right consistency).
+
+use super::image::{PATCH_LEN, Padded, Patch};
+use super::sad::{Best, CostMap, LANES};
+use super::subpixel::refine;
+use crate::calib::StereoCalibration;
+use crate::camera::{CameraModel, RadialCamera};
+use nalgebra::{Matrix3, Vector2, Vector3};
+
+/// Why a stereo match was not made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StereoReject {
+    /// The epipolar curve leaves the image or the model's valid region.
+    NoCurve,
+    /// Best SAD above the limit (occlusion, different surface).
+    Cost,
+    /// A second, distinct candidate almost as good (repetitive or edge texture).
+    Ambiguous,
+    /// Matching back from the right image lands elsewhere.
+    LeftRight,
+    /// Sub-pixel refinement did not converge.
+    Refine,
+}
+
+/// Thresholds of one match.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MatchLimits {
+    /// Largest accepted mean absolute difference over the 11×11 patch (grey levels).
+    pub max_mean_sad: f64,
+    /// Accept only if best < ratio · runner-up.
+    pub uniqueness: f64,
+}
+
+impl MatchLimits {
+    pub fn check(&self, b: &Best) -> Result<(), StereoReject> {
+        if b.cost as f64 > self.max_mean_sad * super::image::PATCH_LEN as f64 {
+            return Err(StereoReject::Cost);
+        }
+        if b.cost as f64 >= self.uniqueness * b.runner_up as f64 {
+            return Err(StereoReject::Ambiguous);
+        }
+        Ok(())
+    }
+}
+
+/// The epipolar curve as three samples (ρ = 0, ρ_max/2, ρ_max).
+#[derive(Clone, Copy, Debug)]
+struct Curve {
+    u: [f64; 3],
+    v: [f64; 3],
+}
+
+impl Curve {
+    /// Pixels in `to` of the ray through `pixel` of `from`: x_to ∝ C·(a − ρ·o), with C the
+    /// rotation from→to and o the `to` centre in the `from` frame.
+    fn new(
+        from: &RadialCamera,
+        to: &RadialCamera,
+        c: &Matrix3<f64>,
+        o: &Vector3<f64>,
+        pixel: [f64; 2],
+        rho_max: f64,
+    ) -> Option<Curve> {
+        let a = from
+            .unproject(&Vector2::new(pixel[0], pixel[1]))
+            .ray
+            .normalize();
+        let mut curve = Curve {
+            u: [0.0; 3],
+            v: [0.0; 3],
+        };
+        for i in 0..3 {
+            let rho = rho_max * i as f64 / 2.0;
+            let p = to.project(&(c * (a - o * rho)))?.pixel;
+            curve.u[i] = p.x;
+            curve.v[i] = p.y;
+        }
+        Some(curve)
+    }
+
+    /// v on the curve at u (quadratic through the samples; constant if they coincide).
+    fn v_at(&self, u: f64) -> f64 {
+        let (x, y) = (&self.u, &self.v);
+        if (x[2] - x[0]).abs() < 1.0 || (x[1] - x[0]).abs() < 0.25 || (x[2] - x[1]).abs() < 0.25 {
+            return y[1];
+        }
+        let l0 = (u - x[1]) * (u - x[2]) / ((x[0] - x[1]) * (x[0] - x[2]));
+        let l1 = (u - x[0]) * (u - x[2]) / ((x[1] - x[0]) * (x[1] - x[2]));
+        let l2 = (u - x[0]) * (u - x[1]) / ((x[2] - x[0]) * (x[2] - x[1]));
+        l0 * y[0] + l1 * y[1] + l2 * y[2]
+    }
+
+    /// Integer u range of the curve widened by `band`.
+    fn u_span(&self, band: i32) -> (i32, i32) {
+        let lo = self.u[0].min(self.u[2]).floor() as i32 - band;
+        let hi = self.u[0].max(self.u[2]).ceil() as i32 + band;
+        (lo, hi)
+    }
+}
+
+/// Scores `tpl` along `curve` in `img` and returns the best candidate.
+fn search_curve(
+    map: &mut CostMap,
+    tpl: &Patch,
+    img: &Padded,
+    curve: &Curve,
+    band: i32,
+    window: Option<(i32, i32)>,
+) -> Option<Best> {
+    let (mut ua, mut ub) = curve.u_span(band);
+    if let Some((lo, hi)) = window {
+        (ua, ub) = (ua.max(lo), ub.min(hi));
+    }
+    if ua > ub {
+        return None;
+    }
+    let v_of = |u: i32| curve.v_at(u as f64);
+    let (mut vlo, mut vhi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for u in [ua, (ua + ub) / 2, ub] {
+        vlo = vlo.min(v_of(u));
+        vhi = vhi.max(v_of(u));
+    }
+    if !(vlo.is_finite() && vhi.is_finite()) {
+        return None;
+    }
+    let y0 = vlo.floor() as i32 - band;
+    let rows = (vhi.ceil() as i32 + band - y0 + 1) as usize;
+    map.reset(ua, y0, (ub - ua + 1) as usize, rows);
+    let (ua, ub) = map.x_range();
+    let mut xs = ua;
+    while xs < ub {
+        let xe = (xs + LANES as i32).min(ub);
+        let (va, vb, vm) = (v_of(xs), v_of(xe - 1), v_of((xs + xe) / 2));
+        let lo = va.min(vb).min(vm).round() as i32 - band;
+        let hi = va.max(vb).max(vm).round() as i32 + band;
+        for y in lo..=hi {
+            map.score_span(tpl, img, xs, xe, y);
+        }
+        xs = xe;
+    }
+    map.best()
+}
+
+/// Epipolar matcher of left pixels into the right image.
+#[derive(Clone, Debug)]
+pub struct StereoMatcher {
+    map: CostMap,
+    tpl: Patch,
+    back: Patch,
+}
+
+/// A stereo match: the right pixel of a left pixel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StereoMatch {
+    pub right: [f64; 2],
+    pub cost: u16,
+}
+
+impl Default for StereoMatcher {
+    fn default() -> Self {
+        StereoMatcher {
+            map: CostMap::default(),
+            tpl: [0; PATCH_LEN],
+            back: [0; PATCH_LEN],
+        }
+    }
+}
+
+impl StereoMatcher {
+    /// Matches the left pixel `pixel` (sub-pixel; its patch is the one centred on the
+    /// nearest integer pixel, and the match carries the same fractional offset). With
+    /// `expected` (a predicted right pixel), only ± `window` px of the curve about it are
+    /// searched, and the check back only as far about the left pixel.
+    pub fn match_left(
+        &mut self,
+        left: &Padded,
+        right: &Padded,
+        q: &StereoSearch<'_>,
+        pixel: [f64; 2],
+        expected: Option<[f64; 2]>,
+    ) -> Result<StereoMatch, StereoReject> {
+        let (cal, limits) = (q.calib, &q.limits);
+        let (lx, ly) = (pixel[0].round() as i32, pixel[1].round() as i32);
+        if !left.patch_inside(lx, ly) {
+            return Err(StereoReject::NoCurve);
+        }
+        let (ox, oy) = (pixel[0] - lx as f64, pixel[1] - ly as f64);
+        let around = |u: f64| {
+            let c = u.round() as i32;
+            (c - q.window, c + q.window)
+        };
+        left.patch(lx, ly, &mut self.tpl);
+        let c_lr = cal.rot_rl.transpose();
+        let centre = [lx as f64, ly as f64];
+        let fwd = Curve::new(
+            &cal.left,
+            &cal.right,
+            &c_lr,
+            &cal.baseline,
+            centre,
+            q.rho_max,
+        )
+        .ok_or(StereoReject::NoCurve)?;
+        let window = expected.map(|e| around(e[0] - ox));
+        let best = search_curve(&mut self.map, &self.tpl, right, &fwd, q.band, window)
+            .ok_or(StereoReject::NoCurve)?;
+        limits.check(&best)?;
+
+        // left-right consistency: the right patch, searched along its own curve in the left
+        right.patch(best.x, best.y, &mut self.back);
+        let o_left_in_right = -(c_lr * cal.baseline);
+        let found = [best.x as f64, best.y as f64];
+        let rev = Curve::new(
+            &cal.right,
+            &cal.left,
+            &cal.rot_rl,
+            &o_left_in_right,
+            found,
+            q.rho_max,
+        )
+        .ok_or(StereoReject::NoCurve)?;
+        let window = expected.map(|_| around(lx as f64));
+        let back = search_curve(&mut self.map, &self.back, left, &rev, q.band, window)
+            .ok_or(StereoReject::LeftRight)?;
+        if (back.x - lx).abs() > 1 || (back.y - ly).abs() > 1 || limits.check(&back).is_err() {
+            return Err(StereoReject::LeftRight);
+        }
+
+        let r = refine(left, lx, ly, right, best.x, best.y).ok_or(StereoReject::Refine)?;
+        Ok(StereoMatch {
+            right: [r[0] + ox, r[1] + oy],
+            cost: best.cost,
+        })
+    }
+}
+
+/// What one stereo search needs besides the images.
+#[derive(Clone, Copy, Debug)]
+pub struct StereoSearch<'a> {
+    pub calib: &'a StereoCalibration,
+    /// 1 / nearest depth searched (per baseline unit).
+    pub rho_max: f64,
+    /// Rows searched either side of the epipolar curve.
+    pub band: i32,
+    /// Half-width (px) of the stretch of curve searched about an expected match.
+    pub window: i32,
+    pub limits: MatchLimits,
+}
+
+/// The left-camera ray (unit) of a stereo pair and the inverse depth along it (per
+/// baseline unit), from the two rays' closest approach; ρ = 0 for rays that do not
+/// converge in front (a far point, or noise beyond its parallax).
+pub fn ray_and_inverse_depth(
+    cal: &StereoCalibration,
+    left: [f64; 2],
+    right: [f64; 2],
+) -> (Vector3<f64>, f64) {
+    let a = cal
+        .left
+        .unproject(&Vector2::new(left[0], left[1]))
+        .ray
+        .normalize();
+    let r = (cal.rot_rl * cal.right.unproject(&Vector2::new(right[0], right[1])).ray).normalize();
+    let b = &cal.baseline;
+    // λ a − μ r = b in least squares, unit a and r
+    let c = a.dot(&r);
+    let det = 1.0 - c * c;
+    if !(det > 1e-12) {
+        return (a, 0.0);
+    }
+    let lambda = (a.dot(b) - c * r.dot(b)) / det;
+    let rho = if lambda > 0.0 { 1.0 / lambda } else { 0.0 };
+    (a, rho)
+}

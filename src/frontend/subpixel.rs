@@ -1,0 +1,130 @@
+//! Sub-pixel refinement of an integer SAD match: Gauss–Newton on the 11×11 patch
+//! (translation and an intensity offset), with the template's own gradients standing in
+//! for the target's (the inverse-compositional approximation: the 3×3 normal matrix is
+//! built once). A parabola through SAD costs locks onto integer positions by up to
+//! ~0.1 px on smooth texture; this converges to a few hundredths.
+
+use super::image::{HALF, PATCH, PATCH_LEN, Padded};
+
+const MAX_ITER: usize = 6;
+const DONE: f32 = 0.005;
+/// A refinement that wanders farther than this from its integer start failed.
+const MAX_SHIFT: f32 = 1.5;
+
+/// Sub-pixel position in `dst` of the patch centred on the integer pixel (tx, ty) of
+/// `src`, starting from the integer match (x, y). Both patches must be inside their
+/// images ([`Padded::patch_inside`]). `None` for a flat patch or one that does not
+/// converge near the start.
+pub fn refine(src: &Padded, tx: i32, ty: i32, dst: &Padded, x: i32, y: i32) -> Option<[f64; 2]> {
+    let mut t = [0f32; PATCH_LEN];
+    let mut gx = [0f32; PATCH_LEN];
+    let mut gy = [0f32; PATCH_LEN];
+    for r in 0..PATCH {
+        let o = src.index(tx - HALF - 1, ty - HALF + r as i32);
+        let row = &src.data[o..o + PATCH + 2];
+        let up = &src.data[o - src.stride + 1..o - src.stride + 1 + PATCH];
+        let down = &src.data[o + src.stride + 1..o + src.stride + 1 + PATCH];
+        let k = r * PATCH;
+        for c in 0..PATCH {
+            t[k + c] = row[c + 1] as f32;
+            gx[k + c] = 0.5 * (row[c + 2] as f32 - row[c] as f32);
+            gy[k + c] = 0.5 * (down[c] as f32 - up[c] as f32);
+        }
+    }
+    let (mut sxx, mut sxy, mut syy, mut sx, mut sy) = (0f32, 0f32, 0f32, 0f32, 0f32);
+    for i in 0..PATCH_LEN {
+        sxx += gx[i] * gx[i];
+        sxy += gx[i] * gy[i];
+        syy += gy[i] * gy[i];
+        sx += gx[i];
+        sy += gy[i];
+    }
+    let (sxx, sxy, syy, sx, sy) = (sxx as f64, sxy as f64, syy as f64, sx as f64, sy as f64);
+    // normal matrix of J = [gx, gy, −1]
+    let h = [
+        [sxx, sxy, -sx],
+        [sxy, syy, -sy],
+        [-sx, -sy, PATCH_LEN as f64],
+    ];
+    let hinv = inverse3(&h)?;
+    let (mut px, mut py) = (x as f32, y as f32);
+    for _ in 0..MAX_ITER {
+        let b = residual_moments(&t, &gx, &gy, dst, px, py)?;
+        let mut d = [0f32; 3];
+        for a in 0..3 {
+            d[a] = -(hinv[a][0] * b[0] + hinv[a][1] * b[1] + hinv[a][2] * b[2]) as f32;
+        }
+        px += d[0];
+        py += d[1];
+        if !((px - x as f32).abs() <= MAX_SHIFT && (py - y as f32).abs() <= MAX_SHIFT) {
+            return None;
+        }
+        if d[0].abs() < DONE && d[1].abs() < DONE {
+            break;
+        }
+    }
+    Some([px as f64, py as f64])
+}
+
+/// Jᵀe for e = I(x + p) − T over the patch, with J = [gx, gy, −1]; I bilinear in `dst`.
+fn residual_moments(
+    t: &[f32; PATCH_LEN],
+    gx: &[f32; PATCH_LEN],
+    gy: &[f32; PATCH_LEN],
+    dst: &Padded,
+    px: f32,
+    py: f32,
+) -> Option<[f64; 3]> {
+    let (fx, fy) = (px.floor(), py.floor());
+    let (ax, ay) = (px - fx, py - fy);
+    let (w00, w01, w10, w11) = (
+        (1.0 - ax) * (1.0 - ay),
+        ax * (1.0 - ay),
+        (1.0 - ax) * ay,
+        ax * ay,
+    );
+    let (ix, iy) = (fx as i32, fy as i32);
+    if !dst.patch_inside(ix, iy) || !dst.patch_inside(ix + 1, iy + 1) {
+        return None;
+    }
+    let mut b = [0f32; 3];
+    for r in 0..PATCH {
+        let o0 = dst.index(ix - HALF, iy - HALF + r as i32);
+        let r0 = &dst.data[o0..o0 + PATCH + 1];
+        let r1 = &dst.data[o0 + dst.stride..o0 + dst.stride + PATCH + 1];
+        for c in 0..PATCH {
+            let i = r * PATCH + c;
+            let v = w00 * r0[c] as f32
+                + w01 * r0[c + 1] as f32
+                + w10 * r1[c] as f32
+                + w11 * r1[c + 1] as f32;
+            let e = v - t[i];
+            b[0] += gx[i] * e;
+            b[1] += gy[i] * e;
+            b[2] -= e;
+        }
+    }
+    Some([b[0] as f64, b[1] as f64, b[2] as f64])
+}
+
+/// Inverse of a symmetric 3×3 matrix; `None` when it is (nearly) singular: a patch
+/// without texture in some direction cannot be refined.
+fn inverse3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
+    let c = |i: usize, j: usize| {
+        let (i1, i2) = ((i + 1) % 3, (i + 2) % 3);
+        let (j1, j2) = ((j + 1) % 3, (j + 2) % 3);
+        m[i1][j1] * m[i2][j2] - m[i1][j2] * m[i2][j1]
+    };
+    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
+    let scale = m[0][0] * m[1][1] * m[2][2];
+    if !(det > 1e-9 * scale) || !det.is_finite() {
+        return None;
+    }
+    let mut inv = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            inv[i][j] = c(j, i) / det;
+        }
+    }
+    Some(inv)
+}

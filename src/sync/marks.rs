@@ -1,0 +1,143 @@
+//! Frame sequence ↔ event marks (NovAtel `MARKnTIME`): the receiver times the trigger
+//! pulse of each exposure on the GPS clock, to well under a microsecond.
+//!
+//! Marks carry no frame number, so the link is an offset between the frame sequence
+//! and the running count of marks. It is found (and re-found after a lost mark or a
+//! dropped frame) by time: the mark nearest the clock model's prediction for the frame,
+//! within `tolerance_s`. Once locked, the sequence alone picks the mark, and the
+//! prediction only checks it. Fixed memory: a ring of the latest marks.
+
+/// Marks kept (10 Hz: 3.2 s).
+pub const RING: usize = 32;
+
+/// What a frame's lookup found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MarkMatch {
+    /// The frame's exposure time on the GPS clock (s).
+    Found(f64),
+    /// Its mark has not arrived yet: ask again later.
+    Pending,
+    /// No mark fits it (lost on the line, or too old): use the clock model.
+    Missing,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MarkCounters {
+    pub marks: u64,
+    pub matched: u64,
+    pub missing: u64,
+    /// Times the sequence-to-mark offset was (re)found.
+    pub locks: u64,
+    /// Marks not later than the previous one (ignored).
+    pub invalid: u64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Marks {
+    ring: [f64; RING],
+    /// Marks seen in all; mark `n` is in `ring[n % RING]` while `n + RING > count`.
+    count: u64,
+    /// mark number − frame sequence.
+    lock: Option<i64>,
+    tolerance_s: f64,
+    counters: MarkCounters,
+}
+
+impl Marks {
+    /// `tolerance_s`: largest distance between a frame's predicted time and its mark;
+    /// below half a frame period, above the clock model's error.
+    pub fn new(tolerance_s: f64) -> Marks {
+        Marks {
+            ring: [f64::NAN; RING],
+            count: 0,
+            lock: None,
+            tolerance_s,
+            counters: MarkCounters::default(),
+        }
+    }
+
+    pub fn counters(&self) -> MarkCounters {
+        self.counters
+    }
+
+    /// Whether any mark was seen: event marks are in use.
+    pub fn active(&self) -> bool {
+        self.count > 0
+    }
+
+    /// A mark at GPS time `t` (s).
+    pub fn push(&mut self, t: f64) {
+        let last = self.count.checked_sub(1).map(|n| self.ring[(n % RING as u64) as usize]);
+        if !t.is_finite() || last.is_some_and(|l| t <= l) {
+            self.counters.invalid += 1;
+            return;
+        }
+        self.ring[(self.count % RING as u64) as usize] = t;
+        self.count += 1;
+        self.counters.marks += 1;
+    }
+
+    fn get(&self, n: i64) -> Option<f64> {
+        let oldest = self.count.saturating_sub(RING as u64) as i64;
+        (n >= oldest && n < self.count as i64).then(|| self.ring[(n as u64 % RING as u64) as usize])
+    }
+
+    /// The exposure time of frame `sequence`, whose time the clock model predicts as
+    /// `predicted` (GPS s, if the model is valid). Ask once per frame until it is not
+    /// `Pending`: the counters count the answers.
+    pub fn lookup(&mut self, sequence: u32, predicted: Option<f64>) -> MarkMatch {
+        let found = match self.locked(sequence, predicted) {
+            Some(m) => m,
+            None => self.search(sequence, predicted),
+        };
+        match found {
+            MarkMatch::Found(_) => self.counters.matched += 1,
+            MarkMatch::Missing => self.counters.missing += 1,
+            MarkMatch::Pending => {}
+        }
+        found
+    }
+
+    /// By the locked offset; `None` when there is none or the mark contradicts the
+    /// prediction (the lock is then dropped).
+    fn locked(&mut self, sequence: u32, predicted: Option<f64>) -> Option<MarkMatch> {
+        let n = sequence as i64 + self.lock?;
+        if n >= self.count as i64 {
+            return Some(self.pending_or_missing(predicted));
+        }
+        let t = self.get(n)?;
+        if predicted.is_some_and(|p| (t - p).abs() > self.tolerance_s) {
+            self.lock = None;
+            return None;
+        }
+        Some(MarkMatch::Found(t))
+    }
+
+    /// The mark nearest the prediction, within the tolerance: (re)locks.
+    fn search(&mut self, sequence: u32, predicted: Option<f64>) -> MarkMatch {
+        let Some(p) = predicted else {
+            return if self.active() { MarkMatch::Pending } else { MarkMatch::Missing };
+        };
+        let oldest = self.count.saturating_sub(RING as u64) as i64;
+        let best = (oldest..self.count as i64)
+            .filter_map(|n| self.get(n).map(|t| (n, (t - p).abs())))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match best {
+            Some((n, d)) if d <= self.tolerance_s => {
+                self.lock = Some(n - sequence as i64);
+                self.counters.locks += 1;
+                MarkMatch::Found(self.ring[(n as u64 % RING as u64) as usize])
+            }
+            _ => self.pending_or_missing(Some(p)),
+        }
+    }
+
+    /// A mark for `predicted` may still come while the newest mark is older than it.
+    fn pending_or_missing(&self, predicted: Option<f64>) -> MarkMatch {
+        let newest = self.count.checked_sub(1).and_then(|n| self.get(n as i64));
+        match (predicted, newest) {
+            (Some(p), Some(t)) if t >= p + self.tolerance_s => MarkMatch::Missing,
+            _ => MarkMatch::Pending,
+        }
+    }
+}

@@ -1,0 +1,125 @@
+//! Drift detection and the health state machine on simulated bumps (paper preset, full
+//! mode). The figures over more seeds and the 27,000-epoch false-alarm run come from
+//! `cargo run --release --example drift`.
+
+use srecal::calibrator::{Calibrator, DriftConfig};
+use srecal::document::{Document, HealthState};
+use srecal::estimator::Mode;
+use srecal::offline::{PriorSigmas, config, nominal_calibration, system_inputs};
+use srecal::sim::{Bump, GnssNoise, SimOptions, SimTruth, simulate_with_truth};
+use srecal::so3;
+
+fn run(seed: u64, epochs: usize, points: usize, bump: Option<Bump>) -> (Vec<Document>, SimTruth) {
+    let o = SimOptions {
+        epochs,
+        points_per_epoch: points,
+        bump,
+        gnss_noise: GnssNoise::GaussMarkov { tau_s: 20.0 },
+        ..SimOptions::paper(seed)
+    };
+    let (ds, truth) = simulate_with_truth(&o);
+    let mut cal = Calibrator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+        system_inputs(&ds),
+        DriftConfig::default(),
+    );
+    let docs = ds
+        .epochs
+        .iter()
+        .map(|e| cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]).0)
+        .collect();
+    (docs, truth)
+}
+
+fn first_with(docs: &[Document], flag: &str) -> Option<usize> {
+    docs.iter().position(|d| d.health.flags.iter().any(|f| f == flag))
+}
+
+fn any_drift_before(docs: &[Document], k: usize) -> bool {
+    docs[..k]
+        .iter()
+        .any(|d| d.health.flags.iter().any(|f| f.starts_with("DRIFT_")))
+}
+
+/// The stereo rotation's error (deg) of a document against a truth rotation.
+fn rot_error(d: &Document, truth: &nalgebra::Matrix3<f64>) -> f64 {
+    let est = so3::from_rotvec_deg(d.stereo.rotation_right_to_left.rotvec_deg);
+    so3::log(&(est.transpose() * truth)).norm().to_degrees()
+}
+
+#[test]
+fn a_stereo_rotation_bump_is_flagged_reopened_and_reconverges() {
+    let at = 150;
+    let bump = Bump {
+        epoch: at,
+        rotvec_deg: [0.0, 0.0, 0.1],
+        ..Bump::default()
+    };
+    let (docs, truth) = run(3, 260, 400, Some(bump));
+    assert!(!any_drift_before(&docs, at as usize), "a false alarm before the bump");
+    let k = first_with(&docs, "DRIFT_STEREO").expect("the bump is flagged");
+    assert!(k >= at as usize && k < at as usize + 15, "flagged at {k}");
+    assert_eq!(docs[k].health.state, HealthState::DriftSuspected);
+    let drift = docs[k].drift.as_ref().expect("a drift report");
+    assert!(drift.groups.iter().any(|g| g == "DRIFT_STEREO") && drift.after.is_none());
+    // the report's before-values are the pre-bump calibration
+    let old = truth.stereo.rot_rl;
+    let new = truth.bumped.as_ref().unwrap().1.rot_rl;
+    let before = so3::from_rotvec_deg(drift.before.stereo.rotation_right_to_left.rotvec_deg);
+    assert!(so3::log(&(before.transpose() * old)).norm().to_degrees() < 0.02);
+    // re-opened: the next epochs re-calibrate, then CALIBRATED again with the new value
+    assert_eq!(docs[k + 1].health.state, HealthState::Recalibrating);
+    let back = (k + 1..docs.len())
+        .find(|&j| docs[j].health.state == HealthState::Calibrated)
+        .expect("re-converged");
+    assert!(back < at as usize + 100, "CALIBRATED again at {back}");
+    let closed = docs[back].drift.as_ref().and_then(|d| d.after.as_ref());
+    assert!(closed.is_some(), "the report carries the after-values");
+    let end = &docs[at as usize + 100];
+    let pre = rot_error(&docs[at as usize - 1], &old);
+    let post = rot_error(end, &new);
+    let sigma = end.stereo.sigma.rotvec_deg.iter().fold(0.0f64, |a, &b| a.max(b));
+    assert!(post < 3.0 * sigma.max(pre), "{post} vs pre {pre}, sigma {sigma}");
+    assert!(rot_error(end, &old) > 0.05, "the estimate follows the bump");
+}
+
+#[test]
+fn a_principal_point_shift_is_flagged_as_intrinsics() {
+    let at = 150;
+    let bump = Bump {
+        epoch: at,
+        right_principal_px: [0.0, 1.0],
+        ..Bump::default()
+    };
+    let (docs, truth) = run(4, 230, 400, Some(bump));
+    assert!(!any_drift_before(&docs, at as usize));
+    let k = first_with(&docs, "DRIFT_INTRINSICS").expect("flagged");
+    assert!(k < at as usize + 15, "flagged at {k}");
+    let cy = |d: &Document| d.right.cy;
+    let new = truth.bumped.as_ref().unwrap().1.right.to_params().cy;
+    let end = &docs[at as usize + 60];
+    assert!((cy(end) - new).abs() < 3.0 * end.right.sigma.cy.max(0.05), "{} vs {new}", cy(end));
+}
+
+#[test]
+fn a_boresight_bump_is_flagged_by_step_2() {
+    let at = 300;
+    let bump = Bump {
+        epoch: at,
+        boresight_rotvec_deg: [0.2, 0.0, 0.0],
+        ..Bump::default()
+    };
+    let (docs, _) = run(5, 330, 250, Some(bump));
+    assert!(!any_drift_before(&docs, at as usize));
+    let k = first_with(&docs, "DRIFT_BORESIGHT").expect("flagged");
+    assert!(k < at as usize + 15, "flagged at {k}");
+    assert!(first_with(&docs, "DRIFT_STEREO").is_none());
+}
+
+#[test]
+fn no_false_alarm_over_a_nominal_drive() {
+    let (docs, _) = run(1001, 600, 300, None);
+    assert!(!any_drift_before(&docs, docs.len()));
+    assert!(docs.iter().any(|d| d.health.state == HealthState::Calibrated));
+}

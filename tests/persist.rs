@@ -1,0 +1,411 @@
+//! Persistence: exact round trips, refusal of every kind of bad file, and the real
+//! `srecal` binary killed (SIGKILL) at random moments and stopped by SIGTERM.
+
+use rand::{Rng, SeedableRng, rngs::StdRng};
+use srecal::calib::Nominal;
+use srecal::calibrator::{Calibrator, DriftConfig};
+use srecal::dataset::Dataset;
+use srecal::document::Document;
+use srecal::estimator::{Estimator, Mode};
+use srecal::offline::{PriorSigmas, config, nominal_calibration, run_from, system_inputs};
+use srecal::persist::{self, LoadError, Saved};
+use srecal::sim::{SimOptions, simulate};
+use srecal::system::SystemEstimator;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("srecal-persist-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn dataset(epochs: usize, points: usize) -> Dataset {
+    simulate(&SimOptions {
+        epochs,
+        points_per_epoch: points,
+        ..SimOptions::paper(7)
+    })
+}
+
+fn nominal(ds: &Dataset) -> (Nominal, Nominal) {
+    (ds.info.left, ds.info.right)
+}
+
+/// States captured after `at` epochs' documents during a run over `ds`.
+fn states_during(ds: &Dataset, at: &[u64]) -> Vec<Saved> {
+    let mut out = Vec::new();
+    run_from(ds, calibrator(ds), None, |doc, cal| {
+        if at.contains(&doc.epoch) {
+            out.push(persist::capture(doc, cal.estimator(), cal.system_estimator()).unwrap());
+        }
+        ControlFlow::Continue(())
+    });
+    out
+}
+
+fn calibrator(ds: &Dataset) -> Calibrator {
+    let cfg = config(ds, Mode::Full, &PriorSigmas::default());
+    Calibrator::new(
+        nominal_calibration(ds),
+        cfg,
+        system_inputs(ds),
+        DriftConfig::default(),
+    )
+}
+
+#[test]
+fn save_and_load_round_trip_bit_exact() {
+    let ds = dataset(60, 80);
+    let dir = tmp("roundtrip");
+    // step 2 still buffering pairs at epoch 12, running at the end
+    let states = states_during(&ds, &[12, 59]);
+    let sys = |s: &Saved| {
+        s.system
+            .clone()
+            .expect("the dataset has a GPS/INS solution")
+    };
+    assert!(!sys(&states[0]).pairs.is_empty() && sys(&states[0]).filter.is_none());
+    assert!(sys(&states[1]).filter.is_some());
+    for s in &states {
+        let path = dir.join("state.json");
+        persist::save(&path, s).unwrap();
+        let back = persist::load(&path, nominal(&ds)).unwrap();
+        assert_eq!(&back, s);
+        assert_eq!(back.to_json(), s.to_json());
+        // and the estimators rebuilt from it give the same state again
+        let cfg = config(&ds, Mode::Full, &PriorSigmas::default());
+        let est = Estimator::resume(back.stereo_calibration(), cfg, &back.sqrt_information());
+        let restored =
+            SystemEstimator::restore(Default::default(), back.system.as_ref().unwrap()).unwrap();
+        let again = persist::capture(&back.document, &est, Some(&restored)).unwrap();
+        assert_eq!(again.stereo, s.stereo);
+        assert_eq!(again.system, s.system);
+        if let Some(e) = restored.estimate() {
+            assert_eq!(Some(e.to_system_doc()), back.document.system);
+        }
+        assert!(!dir.join(".state.json.tmp").exists());
+    }
+}
+
+#[test]
+fn a_non_finite_state_is_not_captured() {
+    let ds = dataset(8, 60);
+    let mut err = None;
+    run_from(&ds, calibrator(&ds), None, |doc, cal| {
+        let mut d = doc.clone();
+        d.left.sigma.k1 = f64::NAN;
+        err = persist::capture(&d, cal.estimator(), cal.system_estimator()).err();
+        ControlFlow::Break(())
+    });
+    let err = err.expect("refused");
+    assert!(
+        err.contains("document has a number that is not finite"),
+        "{err}"
+    );
+}
+
+/// Each bad file with the words its message must contain.
+#[test]
+fn bad_state_files_are_refused_with_their_reason() {
+    let ds = dataset(40, 80);
+    let good = states_during(&ds, &[39]).remove(0);
+    assert!(good.system.as_ref().unwrap().filter.is_some());
+    let text = good.to_json();
+    let edit = |f: &dyn Fn(&mut serde_json::Value)| {
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        f(&mut v);
+        v.to_string()
+    };
+    let cases: Vec<(&str, String, &str)> = vec![
+        ("truncated", text[..text.len() / 2].to_string(), "truncated"),
+        ("empty", String::new(), "truncated"),
+        ("garbage", "\u{1}\u{2}garbage".into(), "corrupt, not JSON"),
+        (
+            "NaN literal",
+            text.replacen("\"t\":", "\"t\":NaN,\"x\":", 1),
+            "corrupt, not JSON",
+        ),
+        (
+            "overflow",
+            text.replacen("\"t\":", "\"t\":1e999,\"x\":", 1),
+            "corrupt, not JSON",
+        ),
+        (
+            "a calibration document",
+            good.document.to_json(),
+            "not a srecal state file",
+        ),
+        ("no schema", "{\"epoch\": 3}".into(), "no \"schema\""),
+        (
+            "future version",
+            edit(&|v| v["schema"] = "srecal.state/2".into()),
+            "written by a newer srecal (srecal.state/2, crate 0.1.0)",
+        ),
+        (
+            "null for a number",
+            edit(&|v| v["stereo"]["baseline"][1] = serde_json::Value::Null),
+            "incomplete or mistyped",
+        ),
+        (
+            "missing field",
+            edit(&|v| {
+                v.as_object_mut().unwrap().remove("stereo");
+            }),
+            "missing field `stereo`",
+        ),
+        (
+            "16 rows",
+            edit(&|v| {
+                v["stereo"]["sqrt_information"]
+                    .as_array_mut()
+                    .unwrap()
+                    .pop();
+            }),
+            "has 16 rows, expected 17",
+        ),
+        (
+            "short row",
+            edit(&|v| {
+                v["stereo"]["sqrt_information"][3]
+                    .as_array_mut()
+                    .unwrap()
+                    .pop();
+            }),
+            "incomplete or mistyped",
+        ),
+        (
+            "lower triangle",
+            edit(&|v| v["stereo"]["sqrt_information"][5][2] = 0.5.into()),
+            "not upper triangular (entry 5,2",
+        ),
+        (
+            "zero diagonal",
+            edit(&|v| v["stereo"]["sqrt_information"][4][4] = 0.0.into()),
+            "diagonal entry 4 is 0",
+        ),
+        (
+            "not a rotation",
+            edit(&|v| v["stereo"]["rot_rl"][0][0] = 2.0.into()),
+            "stereo.rot_rl is not a rotation",
+        ),
+        (
+            "other nominal",
+            edit(&|v| v["stereo"]["left"]["f0"] = 700.0.into()),
+            "another camera or dataset",
+        ),
+        (
+            "step-2 factor size",
+            edit(&|v| {
+                v["system"]["filter"]["r"].as_array_mut().unwrap().pop();
+            }),
+            "system.filter.r has 181 numbers",
+        ),
+        (
+            "document NaN sigma as null",
+            edit(&|v| v["document"]["left"]["sigma"]["f"] = serde_json::Value::Null),
+            "incomplete or mistyped",
+        ),
+        (
+            "document epoch",
+            edit(&|v| v["document"]["epoch"] = 3.into()),
+            "document.epoch 3 differs",
+        ),
+    ];
+    let dir = tmp("bad");
+    let path = dir.join("state.json");
+    for (name, body, words) in &cases {
+        std::fs::write(&path, body).unwrap();
+        let e = persist::load(&path, nominal(&ds)).expect_err(name);
+        let msg = e.to_string();
+        assert!(msg.contains(words), "{name}: {msg:?} lacks {words:?}");
+        assert!(!msg.contains('\n'), "{name}: one line");
+    }
+    std::fs::remove_file(&path).unwrap();
+    assert!(matches!(
+        persist::load(&path, nominal(&ds)),
+        Err(LoadError::Missing)
+    ));
+}
+
+fn srecal() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_srecal"))
+}
+
+fn lines(path: &Path) -> Vec<String> {
+    // only complete lines: a killed run may have left half of one
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let complete = match text.rfind('\n') {
+        Some(i) => &text[..=i],
+        None => "",
+    };
+    complete.lines().map(String::from).collect()
+}
+
+#[test]
+fn a_corrupt_state_file_is_reported_and_the_prior_used() {
+    let dir = tmp("cli-fallback");
+    dataset(6, 60).write(&dir.join("ds")).unwrap();
+    let state = dir.join("state.json");
+    std::fs::write(&state, "{\"schema\": \"srecal.state/1\", \"epoch\": ").unwrap();
+    let out = srecal()
+        .arg("calibrate")
+        .arg(dir.join("ds"))
+        .arg("--state")
+        .arg(&state)
+        .arg("--resume")
+        .arg("--stream")
+        .arg(dir.join("s.jsonl"))
+        .stdout(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.contains("state.json"))
+        .expect("a message about the state");
+    assert!(
+        line.contains("truncated") && line.contains("starting from the configured prior"),
+        "{line}"
+    );
+    let first = Document::from_json(&lines(&dir.join("s.jsonl"))[0]).unwrap();
+    assert_eq!(first.epoch, 0, "from the start, with the prior");
+    // the run ends by saving a good state over the bad one
+    let ds = Dataset::read(&dir.join("ds")).unwrap();
+    assert_eq!(persist::load(&state, nominal(&ds)).unwrap().epoch, 5);
+}
+
+/// The resumed run's first document continues the saved one: the next epoch, and the
+/// saved estimate (that epoch has no previous pose in the new window: nothing moves but
+/// rounding).
+fn check_continues(first: &Document, saved: &Saved) {
+    assert_eq!(first.epoch, saved.epoch + 1);
+    let d = &saved.document;
+    let close = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= 1e-9 * y.abs())
+    };
+    let cam = |c: &srecal::document::CameraDoc| {
+        let (p, s) = (c.params(), c.sigma.params());
+        [
+            p.f, p.cx, p.cy, p.k1, p.k2, p.k3, s.f, s.cx, s.cy, s.k1, s.k2, s.k3,
+        ]
+    };
+    assert!(close(&cam(&first.left), &cam(&d.left)), "{first:?}\n{d:?}");
+    assert!(close(&cam(&first.right), &cam(&d.right)));
+    assert!(close(&first.stereo.baseline_m, &d.stereo.baseline_m));
+    assert!(close(
+        &first.stereo.rotation_right_to_left.quat_wxyz,
+        &d.stereo.rotation_right_to_left.quat_wxyz
+    ));
+    assert!(close(
+        &first.stereo.sigma.rotvec_deg,
+        &d.stereo.sigma.rotvec_deg
+    ));
+    assert_eq!(first.system.is_some(), d.system.is_some());
+    if let (Some(a), Some(b)) = (&first.system, &d.system) {
+        assert!(close(&a.lever_arm_m, &b.lever_arm_m));
+        assert!(close(&[a.scale], &[b.scale]));
+    }
+}
+
+#[test]
+fn sigkill_at_random_moments_leaves_a_valid_state_that_resumes() {
+    const KILLS: usize = 50;
+    let dir = tmp("kill");
+    let ds = dataset(90, 60);
+    ds.write(&dir.join("ds")).unwrap();
+    let last_epoch = ds.epochs.last().unwrap().index as u64;
+    let state = dir.join("state.json");
+    let stream = dir.join("s.jsonl");
+    let mut rng = StdRng::seed_from_u64(20161);
+    let (mut kills, mut checked, mut completed, mut runs) = (0, 0, 0, 0);
+    let mut max_epoch = 0;
+    while kills < KILLS {
+        runs += 1;
+        assert!(runs < 4 * KILLS, "runs keep finishing before the kill");
+        let before = persist::load(&state, nominal(&ds)).ok();
+        if before.as_ref().is_some_and(|s| s.epoch == last_epoch) {
+            std::fs::remove_file(&state).unwrap(); // done: start the chain again
+            continue;
+        }
+        let mut child = srecal()
+            .arg("calibrate")
+            .arg(dir.join("ds"))
+            .args(["--state", state.to_str().unwrap()])
+            .args(["--save-every-s", "0", "--resume", "--pace-ms", "1"])
+            .args(["--stream", stream.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_micros(rng.gen_range(0..150_000)));
+        match child.try_wait().unwrap() {
+            Some(status) => {
+                assert!(status.success());
+                completed += 1;
+            }
+            None => {
+                child.kill().unwrap(); // SIGKILL
+                child.wait().unwrap();
+                kills += 1;
+            }
+        }
+        // whatever the moment, the file is a complete state, the last or the one before
+        if state.exists() || before.is_some() {
+            let now = persist::load(&state, nominal(&ds))
+                .unwrap_or_else(|e| panic!("after kill {kills}: {e}"));
+            assert!(before.as_ref().is_none_or(|b| now.epoch >= b.epoch));
+            max_epoch = max_epoch.max(now.epoch);
+        }
+        if let (Some(b), Some(first)) = (&before, lines(&stream).first()) {
+            check_continues(&Document::from_json(first).unwrap(), b);
+            checked += 1;
+        }
+        let _ = std::fs::remove_file(&stream);
+    }
+    eprintln!("{kills} kills, {completed} completed runs, {checked} resumes checked");
+    assert!(checked >= KILLS / 2, "only {checked} resumes were checked");
+    assert!(max_epoch > 20, "the chain of runs made progress");
+}
+
+#[test]
+fn sigterm_saves_and_exits_cleanly() {
+    let dir = tmp("term");
+    let ds = dataset(200, 60);
+    ds.write(&dir.join("ds")).unwrap();
+    let state = dir.join("state.json");
+    let stream = dir.join("s.jsonl");
+    let child = srecal()
+        .arg("calibrate")
+        .arg(dir.join("ds"))
+        .args(["--state", state.to_str().unwrap()])
+        // no periodic save within the test: what is saved is the shutdown's
+        .args(["--save-every-s", "3600", "--pace-ms", "20"])
+        .args(["--stream", stream.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while lines(&stream).len() < 5 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(!state.exists());
+    let pid = child.id() as libc::pid_t;
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{:?}", out.status);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("stopped by a signal after epoch"), "{err}");
+    let saved = persist::load(&state, nominal(&ds)).unwrap();
+    let last = lines(&stream).last().cloned().unwrap();
+    assert_eq!(saved.document, Document::from_json(&last).unwrap());
+    assert!(saved.epoch < 199, "stopped early, at epoch {}", saved.epoch);
+}

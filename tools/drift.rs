@@ -1,0 +1,236 @@
+//! Drift detection figures, printed as Markdown tables.
+//!
+//!     cargo run --release --example drift -- bumps [seeds=3]
+//!     cargo run --release --example drift -- nominal [runs=45] [epochs=600]
+//!
+//! `bumps`: per seed, a 0.1° stereo-rotation bump, a 1 px principal-point shift of the
+//! right camera and a 0.2° bore-sight bump at epoch 300 of 600 (paper preset, 7.5 Hz,
+//! Gauss–Markov GPS/INS errors τ = 20 s): the epochs to the expected flag, other flags
+//! raised, and the group's error against the truth just before the bump and 100 epochs
+//! after it. `nominal`: runs × epochs without a bump (seeds 1000…); every DRIFT_* flag
+//! raised is a false alarm.
+
+use srecal::calib::{StereoCalibration, SystemCalibration};
+use srecal::calibrator::{Calibrator, DriftConfig};
+use srecal::dataset::Dataset;
+use srecal::offline::{PriorSigmas, config, nominal_calibration, system_inputs};
+use srecal::estimator::Mode;
+use srecal::sim::{Bump, GnssNoise, SimOptions, SimTruth, simulate_with_truth};
+use srecal::so3;
+
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Stereo,
+    Principal,
+    Boresight,
+}
+
+impl Kind {
+    fn flag(self) -> &'static str {
+        match self {
+            Kind::Stereo => "DRIFT_STEREO",
+            Kind::Principal => "DRIFT_INTRINSICS",
+            Kind::Boresight => "DRIFT_BORESIGHT",
+        }
+    }
+
+    fn bump(self, epoch: u32) -> Bump {
+        let mut b = Bump {
+            epoch,
+            ..Bump::default()
+        };
+        match self {
+            Kind::Stereo => b.rotvec_deg = [0.0, 0.1, 0.0],
+            Kind::Principal => b.right_principal_px = [1.0, 0.0],
+            Kind::Boresight => b.boresight_rotvec_deg = [0.0, 0.2, 0.0],
+        }
+        b
+    }
+
+    /// The group's error: degrees for rotations, px for the principal point.
+    fn error(self, cal: &StereoCalibration, sys: Option<&SystemCalibration>, truth: &SimTruth, k: u32) -> f64 {
+        let st = truth.stereo_at(k);
+        match self {
+            Kind::Stereo => angle_deg(&cal.rot_rl, &st.rot_rl),
+            Kind::Principal => {
+                let (a, b) = (cal.right.to_params(), st.right.to_params());
+                (a.cx - b.cx).hypot(a.cy - b.cy)
+            }
+            Kind::Boresight => {
+                let sy = match &truth.bumped_system {
+                    Some((e, s)) if k >= *e => s,
+                    _ => &truth.system,
+                };
+                sys.map_or(f64::NAN, |s| angle_deg(&s.rot_cb, &sy.rot_cb))
+            }
+        }
+    }
+}
+
+fn angle_deg(a: &nalgebra::Matrix3<f64>, b: &nalgebra::Matrix3<f64>) -> f64 {
+    so3::log(&(a.transpose() * b)).norm().to_degrees()
+}
+
+pub struct Outcome {
+    pub first_flag: Option<u32>,
+    pub other_flags: Vec<(u32, String)>,
+    pub before: f64,
+    pub after: f64,
+}
+
+fn options(seed: u64, epochs: usize, points: usize, bump: Option<Bump>) -> SimOptions {
+    SimOptions {
+        epochs,
+        points_per_epoch: points,
+        bump,
+        gnss_noise: GnssNoise::GaussMarkov { tau_s: 20.0 },
+        ..SimOptions::paper(seed)
+    }
+}
+
+fn calibrator(ds: &Dataset) -> Calibrator {
+    Calibrator::new(
+        nominal_calibration(ds),
+        config(ds, Mode::Full, &PriorSigmas::default()),
+        system_inputs(ds),
+        DriftConfig::default(),
+    )
+}
+
+/// Runs a dataset; `watch(epoch, calibrator, flags)` sees every epoch.
+fn drive(ds: &Dataset, mut watch: impl FnMut(u32, &Calibrator, &[String])) {
+    let mut cal = calibrator(ds);
+    for e in &ds.epochs {
+        let (doc, _) = cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]);
+        watch(e.index, &cal, &doc.health.flags);
+    }
+}
+
+fn bump_run(seed: u64, kind: Kind, at: u32, epochs: usize, points: usize) -> Outcome {
+    let (ds, truth) = simulate_with_truth(&options(seed, epochs, points, Some(kind.bump(at))));
+    let mut out = Outcome {
+        first_flag: None,
+        other_flags: Vec::new(),
+        before: f64::NAN,
+        after: f64::NAN,
+    };
+    drive(&ds, |k, cal, flags| {
+        let sys = cal
+            .system_estimator()
+            .and_then(|s| s.estimate())
+            .map(|e| e.calibration);
+        if k + 1 == at {
+            out.before = kind.error(cal.estimator().calibration(), sys.as_ref(), &truth, k);
+        }
+        if k == at + 100 {
+            out.after = kind.error(cal.estimator().calibration(), sys.as_ref(), &truth, k);
+        }
+        for f in flags.iter().filter(|f| f.starts_with("DRIFT_")) {
+            if f == kind.flag() && k >= at && out.first_flag.is_none() {
+                out.first_flag = Some(k - at);
+            } else if f != kind.flag() || k < at {
+                if !out.other_flags.iter().any(|(_, g)| g == f) {
+                    out.other_flags.push((k, f.clone()));
+                }
+            }
+        }
+    });
+    out
+}
+
+fn bumps(seeds: u64) {
+    println!("| seed | bump | epochs to flag | other flags (epoch) | error before | error +100 | ratio |");
+    println!("|---|---|---|---|---|---|---|");
+    for seed in 1..=seeds {
+        for (kind, name, unit) in [
+            (Kind::Stereo, "stereo rotation 0.1°", "°"),
+            (Kind::Principal, "right cx 1 px", "px"),
+            (Kind::Boresight, "bore-sight 0.2°", "°"),
+        ] {
+            let o = bump_run(seed, kind, 300, 600, 850);
+            let others: Vec<String> = o.other_flags.iter().map(|(k, f)| format!("{f} ({k})")).collect();
+            println!(
+                "| {seed} | {name} | {} | {} | {:.4} {unit} | {:.4} {unit} | {:.2} |",
+                o.first_flag.map_or("—".into(), |k| k.to_string()),
+                if others.is_empty() { "none".into() } else { others.join(", ") },
+                o.before,
+                o.after,
+                o.after / o.before
+            );
+        }
+    }
+}
+
+fn nominal(runs: u64, epochs: usize) {
+    let mut alarms = Vec::new();
+    let mut total = 0;
+    let mut max_ratio = [0.0f64; 4];
+    for seed in 1000..1000 + runs {
+        let (ds, _) = simulate_with_truth(&options(seed, epochs, 850, None));
+        drive(&ds, |k, cal, flags| {
+            total += 1;
+            for (m, s) in max_ratio.iter_mut().zip(cal.stats.iter()) {
+                if s.sum_dof > 0 {
+                    *m = m.max(s.sum / s.threshold);
+                }
+            }
+            for f in flags.iter().filter(|f| f.starts_with("DRIFT_")) {
+                alarms.push((seed, k, f.clone()));
+            }
+        });
+        eprintln!("seed {seed}: {total} epochs so far, {} alarms", alarms.len());
+    }
+    println!("| runs | epochs each | epochs in all | false alarms | max window sum / threshold (L, R, stereo, mount) |");
+    println!("|---|---|---|---|---|");
+    println!(
+        "| {runs} | {epochs} | {total} | {} | {:.2}, {:.2}, {:.2}, {:.2} |",
+        alarms.len(),
+        max_ratio[0],
+        max_ratio[1],
+        max_ratio[2],
+        max_ratio[3]
+    );
+    for (seed, k, f) in alarms {
+        println!("false alarm: seed {seed} epoch {k} {f}");
+    }
+}
+
+/// The statistics without re-opening: mean T/dof per group and the alarms that would fire.
+fn diag(seed: u64, epochs: usize) {
+    let bump = std::env::var("BUMP").ok().map(|_| Kind::Boresight.bump(300));
+    let (ds, _) = simulate_with_truth(&options(seed, epochs, 850, bump));
+    let mut cal = Calibrator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+        system_inputs(&ds),
+        DriftConfig { enabled: false, ..DriftConfig::default() },
+    );
+    let mut acc = [(0.0, 0usize, 0usize); 4];
+    for e in &ds.epochs {
+        cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]);
+        for (a, s) in acc.iter_mut().zip(cal.stats.iter()) {
+            a.0 += s.t;
+            a.1 += s.dof;
+            a.2 += s.alarm as usize;
+        }
+        if e.index % 50 == 0 || cal.stats[3].alarm || (290..340).contains(&e.index) {
+            let s = &cal.stats[3];
+            let obs = cal.system_estimator().and_then(|s| s.estimate()).map(|e| e.observed);
+            eprintln!("{}: mount T {:.1}/{} sum {:.1}/{} thr {:.1} {obs:?}", e.index, s.t, s.dof, s.sum, s.sum_dof, s.threshold);
+        }
+    }
+    for (name, a) in ["left", "right", "stereo", "mount"].iter().zip(acc) {
+        println!("{name}: mean T/dof {:.2}, alarms {}", a.0 / a.1.max(1) as f64, a.2);
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let num = |i: usize, d: u64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
+    match args.first().map(String::as_str) {
+        Some("bumps") => bumps(num(1, 3)),
+        Some("diag") => diag(num(1, 1), num(2, 600) as usize),
+        Some("nominal") => nominal(num(1, 45), num(2, 600) as usize),
+        _ => eprintln!("usage: drift bumps [seeds] | drift nominal [runs] [epochs]"),
+    }
+}
