@@ -4,18 +4,20 @@
 //! brings the rows, the epoch time and the sensor flags.
 
 use crate::calib::StereoCalibration;
+use crate::camera::NI;
 use crate::camera::RadialCamera;
-use crate::dataset::Row;
+use crate::dataset::{GpsIns, Row};
 use crate::document::{Document, DriftDoc, HealthState};
 use crate::drift::{Group, GroupStat, JumpTest, ScoreTest};
-use crate::so3;
 use crate::estimator::{Config, EpochReport, Estimator};
+use crate::geodesy::Tangent;
 use crate::health::{DriftNews, HealthLimits, HealthMachine, assess};
-use crate::camera::NI;
 use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, RIGHT};
 use crate::report::{document, sigma_summary};
+use crate::so3;
 use crate::state::calib_difference;
 use crate::system::filter::{EpochPair, NP, param_difference};
+use crate::system::track::TrackConfig;
 use crate::system::{GpsInsTrack, SystemConfig, SystemEstimator};
 use heapless::Deque;
 use nalgebra::{Matrix3, SMatrix, SVector};
@@ -75,9 +77,21 @@ impl Default for DriftConfig {
     }
 }
 
+/// Where step 2's GPS/INS solution comes from.
+enum Navigation {
+    /// A recorded track, known up front (offline, replays).
+    Track(GpsInsTrack),
+    /// Live: the solution interpolated to each epoch comes with the epoch; n is the
+    /// tangent frame at the first one.
+    Live {
+        cfg: TrackConfig,
+        tangent: Option<Tangent>,
+    },
+}
+
 /// Step 2 beside step 1: fed with each pose as it leaves step 1's window.
 struct Step2 {
-    track: GpsInsTrack,
+    nav: Navigation,
     estimator: SystemEstimator,
     drift: ScoreTest<NP, 1>,
     jump: JumpTest,
@@ -91,7 +105,7 @@ pub struct Calibrator {
     health: HealthMachine,
     limits: HealthLimits,
     /// Epoch times for step 2, which gets a pose only when step 1 has finished with it.
-    times: Deque<(u32, f64), 32>,
+    times: Deque<(u32, f64, Option<GpsIns>), 32>,
     /// Recent documents: "before" of a drift is the one at the start of the window.
     history: Deque<Document, 17>,
     drift_doc: Option<DriftDoc>,
@@ -117,12 +131,22 @@ impl Calibrator {
         Calibrator {
             est,
             step2: system.map(|(track, cfg)| Step2 {
-                track,
+                nav: Navigation::Track(track),
                 estimator: SystemEstimator::new(cfg),
-                drift: ScoreTest::new(SYSTEM_GROUPS, drift_cfg.window, 2 * drift_cfg.window, drift_cfg.alpha),
+                drift: ScoreTest::new(
+                    SYSTEM_GROUPS,
+                    drift_cfg.window,
+                    2 * drift_cfg.window,
+                    drift_cfg.alpha,
+                ),
                 jump: JumpTest::new(drift_cfg.alpha),
             }),
-            drift: ScoreTest::new(STEREO_GROUPS, drift_cfg.window, 2 * drift_cfg.window, drift_cfg.alpha),
+            drift: ScoreTest::new(
+                STEREO_GROUPS,
+                drift_cfg.window,
+                2 * drift_cfg.window,
+                drift_cfg.alpha,
+            ),
             drift_cfg,
             health: HealthMachine::default(),
             limits: HealthLimits::default(),
@@ -140,6 +164,26 @@ impl Calibrator {
     /// Step 1's and step 2's estimators, e.g. to save them.
     pub fn into_parts(self) -> (Estimator<RadialCamera>, Option<SystemEstimator>) {
         (self.est, self.step2.map(|s| s.estimator))
+    }
+
+    /// Step 2 on a live GPS/INS solution that comes with each epoch
+    /// ([`epoch_with_nav`](Self::epoch_with_nav)) instead of a recorded track.
+    pub fn with_live_step2(mut self, cfg: SystemConfig) -> Self {
+        self.step2 = Some(Step2 {
+            nav: Navigation::Live {
+                cfg: TrackConfig::default(),
+                tangent: None,
+            },
+            estimator: SystemEstimator::new(cfg),
+            drift: ScoreTest::new(
+                SYSTEM_GROUPS,
+                self.drift_cfg.window,
+                2 * self.drift_cfg.window,
+                self.drift_cfg.alpha,
+            ),
+            jump: JumpTest::new(self.drift_cfg.alpha),
+        });
+        self
     }
 
     /// Replaces step 2's estimator (a resumed one); no effect without step 2's inputs.
@@ -164,7 +208,23 @@ impl Calibrator {
         rows: &[Row],
         sensor_flags: &[&str],
     ) -> (Document, EpochReport) {
-        let before = (self.est.calibration().clone(), self.est.calib_sqrt_information());
+        self.epoch_with_nav(index, t, rows, sensor_flags, None)
+    }
+
+    /// [`epoch`](Self::epoch) with the GPS/INS solution at the epoch's time, for a live
+    /// step 2 ([`with_live_step2`](Self::with_live_step2)).
+    pub fn epoch_with_nav(
+        &mut self,
+        index: u32,
+        t: f64,
+        rows: &[Row],
+        sensor_flags: &[&str],
+        nav: Option<GpsIns>,
+    ) -> (Document, EpochReport) {
+        let before = (
+            self.est.calibration().clone(),
+            self.est.calib_sqrt_information(),
+        );
         let mut rep = self.est.process(index, rows);
         let mut detected: heapless::Vec<&'static str, 4> = heapless::Vec::new();
         if finite(&self.est) && !rep.stats.diverged && index >= 2 {
@@ -175,9 +235,11 @@ impl Calibrator {
         if self.times.is_full() {
             self.times.pop_front();
         }
-        let _ = self.times.push_back((index, t));
+        let _ = self.times.push_back((index, t, nav));
         let mut health = assess(&rep.stats, &sigma_summary(&cov), finite, &self.limits);
-        health.flags.extend(sensor_flags.iter().map(|f| f.to_string()));
+        health
+            .flags
+            .extend(sensor_flags.iter().map(|f| f.to_string()));
         if !sensor_flags.is_empty() && health.state == HealthState::Calibrated {
             health.state = HealthState::Degraded;
         }
@@ -187,7 +249,12 @@ impl Calibrator {
             self.push_step2(&rep, &mut detected);
         }
         self.fill_system(&mut doc);
-        doc.health = self.health.step(doc.health, DriftNews { detected: &detected });
+        doc.health = self.health.step(
+            doc.health,
+            DriftNews {
+                detected: &detected,
+            },
+        );
         self.track_drift(&mut doc, &detected);
         if self.history.is_full() {
             self.history.pop_front();
@@ -219,7 +286,11 @@ impl Calibrator {
         // every group that alarms, and redo the epoch so its pull leaves the others.
         let prior_sigma = self.est.config().prior_sigma;
         let mut sigma = SVector::<f64, CALIB_DIM>::zeros();
-        for (_, g) in STEREO_GROUPS.iter().enumerate().filter(|(k, _)| stats[*k].alarm) {
+        for (_, g) in STEREO_GROUPS
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| stats[*k].alarm)
+        {
             for i in g.first..g.first + g.len {
                 sigma[i] = self.drift_cfg.reopen_fraction * prior_sigma[i];
             }
@@ -238,8 +309,8 @@ impl Calibrator {
         let (Some(s2), Some(fp)) = (self.step2.as_mut(), rep.finalised.as_ref()) else {
             return;
         };
-        let t = |k: u32| self.times.iter().find(|(e, _)| *e == k).map(|(_, t)| *t);
-        let (Some(t0), Some(t1)) = (t(fp.epoch), t(fp.epoch + 1)) else {
+        let at = |k: u32| self.times.iter().find(|(e, _, _)| *e == k);
+        let (Some(&(_, t0, g0)), Some(&(_, t1, g1))) = (at(fp.epoch), at(fp.epoch + 1)) else {
             return;
         };
         // Only a fully observed bore-sight is tested: releasing a held direction moves
@@ -251,7 +322,23 @@ impl Calibrator {
         let before = observed(&s2.estimator)
             .then(|| s2.estimator.param_state())
             .flatten();
-        let Some(pair) = EpochPair::from_final_pose(fp, t0, t1, &s2.track) else {
+        let pair = match &mut s2.nav {
+            Navigation::Track(track) => EpochPair::from_final_pose(fp, t0, t1, track),
+            Navigation::Live { cfg, tangent } => {
+                let (Some(g0), Some(g1)) = (g0, g1) else {
+                    return; // no solution at one end (GNSS_TIMEOUT): step 1 only
+                };
+                let frame = *tangent.get_or_insert(Tangent {
+                    lat: g0.lat_deg,
+                    lon: g0.lon_deg,
+                    h: g0.h_m,
+                });
+                GpsInsTrack::in_frame(&[g0, g1], *cfg, frame)
+                    .ok()
+                    .and_then(|track| EpochPair::from_final_pose(fp, t0, t1, &track))
+            }
+        };
+        let Some(pair) = pair else {
             return;
         };
         let jumped = s2.estimator.param_state().is_some_and(|(c, _)| {
@@ -274,9 +361,11 @@ impl Calibrator {
             return;
         };
         let cov_post = param_covariance(s2);
-        let stats = s2
-            .drift
-            .observe(&(r0.transpose() * r0), &cov_post, &param_difference(&cal1, &cal0));
+        let stats = s2.drift.observe(
+            &(r0.transpose() * r0),
+            &cov_post,
+            &param_difference(&cal1, &cal0),
+        );
         self.stats[3] = stats[0];
         if stats[0].alarm {
             self.reopen_boresight(detected);

@@ -37,7 +37,12 @@ pub fn calibrator(cfg: &Config, system: Option<(GpsInsTrack, SystemConfig)>) -> 
         baseline: Vector3::new(b[0], b[1], b[2]),
         rot_rl: Matrix3::identity(),
     };
-    Calibrator::new(init, estimator_config(cfg, nl.f0, nr.f0), system, DriftConfig::default())
+    Calibrator::new(
+        init,
+        estimator_config(cfg, nl.f0, nr.f0),
+        system,
+        DriftConfig::default(),
+    )
 }
 
 fn nominals(cfg: &Config) -> (Nominal, Nominal) {
@@ -47,7 +52,11 @@ fn nominals(cfg: &Config) -> (Nominal, Nominal) {
 
 fn estimator_config(cfg: &Config, f0l: f64, f0r: f64) -> crate::estimator::Config {
     let mode = cfg.mode();
-    let mut c = crate::estimator::Config::new(mode, cfg.estimator.pixel_sigma, cfg.prior.internal(f0l, f0r));
+    let mut c = crate::estimator::Config::new(
+        mode,
+        cfg.estimator.pixel_sigma,
+        cfg.prior.internal(f0l, f0r),
+    );
     c.gate_p = cfg.estimator.gate_p;
     if mode == crate::estimator::Mode::Paper {
         c.geometry.min_parallax = 0.0; // as offline::config
@@ -92,7 +101,9 @@ fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
     }
     while !p.is_finished() {
         if stop.load(Ordering::Relaxed) {
-            eprintln!("srecal: stopping: draining the pipeline, saving the state, flushing the outputs");
+            eprintln!(
+                "srecal: stopping: draining the pipeline, saving the state, flushing the outputs"
+            );
             break;
         }
         progress(&p);
@@ -109,15 +120,31 @@ pub fn run(cfg: &Config) -> Result<Summary> {
     let sink = crate::output::Outputs::open(&cfg.outputs).map_err(|e| e.to_string())?;
     let path = crate::persist::state_path(&cfg.persistence);
     let session = crate::persist::Session::open(&path, cfg.persistence.save_every_s)?;
-    let calibrator = match cfg.persistence.resume.then(|| session.resume(nominals(cfg))).flatten() {
+    let calibrator = match cfg
+        .persistence
+        .resume
+        .then(|| session.resume(nominals(cfg)))
+        .flatten()
+    {
         Some(saved) => {
             let (nl, nr) = nominals(cfg);
-            crate::persist::resume_calibrator(&saved, estimator_config(cfg, nl.f0, nr.f0), None, DriftConfig::default())
+            crate::persist::resume_calibrator(
+                &saved,
+                estimator_config(cfg, nl.f0, nr.f0),
+                None,
+                DriftConfig::default(),
+            )
         }
         None => calibrator(cfg, None),
     };
+    // step 2 on the solution the synchroniser interpolates to each exposure; a resumed
+    // step 2 is not restored (its n frame was the previous run's first fix)
+    let calibrator = calibrator.with_live_step2(SystemConfig {
+        nominal: cfg.system.nominal().unwrap_or_default(),
+        ..SystemConfig::default()
+    });
     eprintln!(
-        "srecal: running: cameras {} / {}, GPS/INS {}; step 2 needs a GPS/INS track up front and runs in replays only",
+        "srecal: running: cameras {} / {}, GPS/INS {}",
         left.name(),
         right.name(),
         cfg.gnss.port
@@ -230,7 +257,11 @@ fn open_recording(path: &Path, realtime: bool) -> Result<Recording> {
 
 fn srecal_dataset(dir: &Path, realtime: bool) -> Result<Recording> {
     let ds = Dataset::read(dir).map_err(|e| e.to_string())?;
-    let pacing = if realtime { Pacing::RealTime } else { Pacing::Unpaced };
+    let pacing = if realtime {
+        Pacing::RealTime
+    } else {
+        Pacing::Unpaced
+    };
     let images = |side| DatasetSource::open(dir, side).map(|s| s.with_pacing(pacing));
     let (left, right): (Box<dyn FrameSource>, Box<dyn FrameSource>) =
         match (images(DsSide::Left), images(DsSide::Right)) {
@@ -240,8 +271,20 @@ fn srecal_dataset(dir: &Path, realtime: bool) -> Result<Recording> {
                 let times: Vec<(u32, f64)> = ds.epochs.iter().map(|e| (e.index, e.t)).collect();
                 let (w, h) = (ds.info.width, ds.info.height);
                 (
-                    Box::new(ListSource::new("dataset epochs (left)", times.clone(), w, h, realtime)),
-                    Box::new(ListSource::new("dataset epochs (right)", times, w, h, realtime)),
+                    Box::new(ListSource::new(
+                        "dataset epochs (left)",
+                        times.clone(),
+                        w,
+                        h,
+                        realtime,
+                    )),
+                    Box::new(ListSource::new(
+                        "dataset epochs (right)",
+                        times,
+                        w,
+                        h,
+                        realtime,
+                    )),
                 )
             }
         };
@@ -280,10 +323,24 @@ fn kitti(dir: &Path, realtime: bool) -> Result<Recording> {
         },
         ..Config::default()
     };
-    let system = GpsInsTrack::new(&d.gpsins).ok().map(|t| (t, SystemConfig::default()));
+    let system = GpsInsTrack::new(&d.gpsins)
+        .ok()
+        .map(|t| (t, SystemConfig::default()));
     Ok(Recording {
-        left: Box::new(ListSource::new("KITTI image_00", times.clone(), k.width, k.height, realtime)),
-        right: Box::new(ListSource::new("KITTI image_01", times, k.width, k.height, realtime)),
+        left: Box::new(ListSource::new(
+            "KITTI image_00",
+            times.clone(),
+            k.width,
+            k.height,
+            realtime,
+        )),
+        right: Box::new(ListSource::new(
+            "KITTI image_01",
+            times,
+            k.width,
+            k.height,
+            realtime,
+        )),
         frames: d.frames.len(),
         features: Box::new(NoFeatures),
         gnss: d.gpsins.clone(),
@@ -337,7 +394,13 @@ struct ListSource {
 }
 
 impl ListSource {
-    fn new(name: &str, times: Vec<(u32, f64)>, width: u32, height: u32, realtime: bool) -> ListSource {
+    fn new(
+        name: &str,
+        times: Vec<(u32, f64)>,
+        width: u32,
+        height: u32,
+        realtime: bool,
+    ) -> ListSource {
         ListSource {
             name: name.into(),
             times,
@@ -351,13 +414,20 @@ impl ListSource {
 }
 
 impl FrameSource for ListSource {
-    fn next_frame(&mut self, buf: &mut FrameBuf, timeout: Duration) -> std::result::Result<FrameMeta, CaptureError> {
+    fn next_frame(
+        &mut self,
+        buf: &mut FrameBuf,
+        timeout: Duration,
+    ) -> std::result::Result<FrameMeta, CaptureError> {
         let Some(&(sequence, t)) = self.times.get(self.next) else {
             return Err(CaptureError::End);
         };
         if !(t.is_finite() && t >= 0.0) {
             self.next += 1;
-            return Err(CaptureError::Other(format!("{}: frame {sequence} has time {t}", self.name)));
+            return Err(CaptureError::Other(format!(
+                "{}: frame {sequence} has time {t}",
+                self.name
+            )));
         }
         if self.realtime {
             let (t0, first) = *self.started.get_or_insert((Instant::now(), t));
@@ -424,7 +494,10 @@ impl FeatureInput for Recorder {
             self.epochs
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
-                .push(DsEpoch { index: e.index, t: e.t });
+                .push(DsEpoch {
+                    index: e.index,
+                    t: e.t,
+                });
         }
     }
 }
@@ -434,7 +507,14 @@ impl FeatureInput for Recorder {
 /// configuration; tracks.csv empty), for `seconds` or until SIGINT/SIGTERM.
 pub fn record(out: &Path, cfg: &Config, seconds: Option<f64>) -> Result<Recorded> {
     let (left, right) = open_cameras(cfg)?;
-    record_from(out, cfg, left, right, GnssInput::Serial(cfg.gnss.serial_config()), seconds)
+    record_from(
+        out,
+        cfg,
+        left,
+        right,
+        GnssInput::Serial(cfg.gnss.serial_config()),
+        seconds,
+    )
 }
 
 /// [`record`] with the sources given (tests).

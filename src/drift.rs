@@ -73,7 +73,12 @@ pub struct ScoreTest<const N: usize, const G: usize> {
 impl<const N: usize, const G: usize> ScoreTest<N, G> {
     /// `alpha`: false-alarm probability per epoch and group.
     pub fn new(groups: [Group; G], window: usize, warmup: usize, alpha: f64) -> Self {
-        assert!((1..=MAX_WINDOW).contains(&window) && groups.iter().all(|g| g.len <= MAX_GROUP && g.first + g.len <= N));
+        assert!(
+            (1..=MAX_WINDOW).contains(&window)
+                && groups
+                    .iter()
+                    .all(|g| g.len <= MAX_GROUP && g.first + g.len <= N)
+        );
         ScoreTest {
             groups,
             window,
@@ -138,12 +143,10 @@ impl<const N: usize, const G: usize> ScoreTest<N, G> {
 /// The group that explains an epoch's alarms best: the largest window sum relative to
 /// its threshold (groups are correlated, so one change often alarms several).
 pub fn culprit<const G: usize>(stats: &[GroupStat; G]) -> Option<usize> {
-    (0..G)
-        .filter(|&k| stats[k].alarm)
-        .max_by(|&a, &b| {
-            let r = |k: usize| stats[k].sum / stats[k].threshold;
-            r(a).total_cmp(&r(b))
-        })
+    (0..G).filter(|&k| stats[k].alarm).max_by(|&a, &b| {
+        let r = |k: usize| stats[k].sum / stats[k].threshold;
+        r(a).total_cmp(&r(b))
+    })
 }
 
 /// T_g and its rank: the pseudo-inverse keeps the directions the epoch informed (an
@@ -170,7 +173,11 @@ fn statistic<const N: usize>(
 
 /// uᵀ C⁺ u over the leading n×n of `c` by cyclic Jacobi rotations: allocation-free, and
 /// for n ≤ 8 a handful of sweeps.
-fn eigen_quadratic(c: &[[f64; MAX_GROUP]; MAX_GROUP], u: &[f64; MAX_GROUP], n: usize) -> (f64, usize) {
+fn eigen_quadratic(
+    c: &[[f64; MAX_GROUP]; MAX_GROUP],
+    u: &[f64; MAX_GROUP],
+    n: usize,
+) -> (f64, usize) {
     let mut a = *c;
     let mut v = [[0.0; MAX_GROUP]; MAX_GROUP];
     for (i, row) in v.iter_mut().enumerate().take(n) {
@@ -312,8 +319,18 @@ mod tests {
     use rand_distr::{Distribution, StandardNormal};
 
     const GROUPS: [Group; 2] = [
-        Group { name: "a", flag: "A", first: 0, len: 3 },
-        Group { name: "b", flag: "B", first: 3, len: 2 },
+        Group {
+            name: "a",
+            flag: "A",
+            first: 0,
+            len: 3,
+        },
+        Group {
+            name: "b",
+            flag: "B",
+            first: 3,
+            len: 2,
+        },
     ];
 
     /// Linear Gaussian epochs y = H c + e, Kalman-updated; a shift of c[4] from epoch 100.
@@ -325,7 +342,8 @@ mod tests {
         let mut test = ScoreTest::<5, 2>::new(GROUPS, 4, 4, 1e-6);
         let mut out = Vec::new();
         for k in 0..200 {
-            let truth = SVector::<f64, 5>::from_fn(|i, _| if i == 4 && k >= 100 { shift } else { 0.0 });
+            let truth =
+                SVector::<f64, 5>::from_fn(|i, _| if i == 4 && k >= 100 { shift } else { 0.0 });
             let h = SMatrix::<f64, 4, 5>::from_fn(|_, _| n());
             let y = h * truth + SVector::<f64, 4>::from_fn(|_, _| n());
             let s = h * p * h.transpose() + SMatrix::<f64, 4, 4>::identity();
@@ -346,8 +364,15 @@ mod tests {
             let mean = stats.iter().map(|s| s[g].t).sum::<f64>() / 200.0;
             let dof = GROUPS[g].len as f64;
             // χ²(dof) mean over 200 draws: ± 3·sqrt(2·dof/200)
-            assert!((mean - dof).abs() < 3.0 * (2.0 * dof / 200.0).sqrt(), "{g}: {mean}");
-            assert!(stats.iter().all(|s| !s[g].alarm && s[g].dof == GROUPS[g].len));
+            assert!(
+                (mean - dof).abs() < 3.0 * (2.0 * dof / 200.0).sqrt(),
+                "{g}: {mean}"
+            );
+            assert!(
+                stats
+                    .iter()
+                    .all(|s| !s[g].alarm && s[g].dof == GROUPS[g].len)
+            );
         }
     }
 

@@ -203,7 +203,10 @@ impl<C: CameraModel> Estimator<C> {
     /// calibration last in the layout it is the trailing block of R. With
     /// [`calibration`](Self::calibration) it is all a restart needs.
     pub fn calib_sqrt_information(&self) -> SMatrix<f64, CALIB_DIM, CALIB_DIM> {
-        self.srif.r.fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB).into()
+        self.srif
+            .r
+            .fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB)
+            .into()
     }
 
     /// Starts from a saved calibration and its square-root information (as given by
@@ -234,7 +237,8 @@ impl<C: CameraModel> Estimator<C> {
         while i < CALIB_DIM {
             let run = (i..CALIB_DIM).take_while(|&j| sigma[j] > 0.0).count();
             if run > 0 {
-                self.srif.add_noise(CALIB + i, &sigma.as_slice()[i..i + run]);
+                self.srif
+                    .add_noise(CALIB + i, &sigma.as_slice()[i..i + run]);
             }
             i += run.max(1);
         }

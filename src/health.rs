@@ -111,17 +111,71 @@ impl HealthMachine {
         if now.state == HealthState::Fault || now.state == HealthState::Initialising {
             return now;
         }
-        if !self.drifting.is_empty() && now.state == HealthState::Calibrated && news.detected.is_empty() {
+        if !self.drifting.is_empty()
+            && now.state == HealthState::Calibrated
+            && news.detected.is_empty()
+        {
             // re-converged: the re-opened groups are small again and the model fits
             self.drifting.clear();
             return now;
         }
-        now.flags.extend(self.drifting.iter().map(|f| f.to_string()));
+        now.flags
+            .extend(self.drifting.iter().map(|f| f.to_string()));
         if !news.detected.is_empty() {
             now.state = HealthState::DriftSuspected;
         } else if !self.drifting.is_empty() {
             now.state = HealthState::Recalibrating;
         }
         now
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc(state: HealthState) -> HealthDoc {
+        HealthDoc {
+            state,
+            flags: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn drift_suspected_then_recalibrating_until_calibrated() {
+        let mut m = HealthMachine::default();
+        let calibrated = m.step(doc(HealthState::Calibrated), DriftNews::default());
+        assert_eq!(calibrated.state, HealthState::Calibrated);
+        let hit = m.step(
+            doc(HealthState::Calibrated),
+            DriftNews {
+                detected: &["DRIFT_STEREO"],
+            },
+        );
+        assert_eq!(hit.state, HealthState::DriftSuspected);
+        assert_eq!(hit.flags, ["DRIFT_STEREO"]);
+        for state in [HealthState::Converging, HealthState::Degraded] {
+            let d = m.step(doc(state), DriftNews::default());
+            assert_eq!(d.state, HealthState::Recalibrating, "from {state:?}");
+            assert_eq!(d.flags, ["DRIFT_STEREO"]);
+        }
+        let back = m.step(doc(HealthState::Calibrated), DriftNews::default());
+        assert_eq!(back.state, HealthState::Calibrated);
+        assert!(back.flags.is_empty() && !m.recalibrating());
+    }
+
+    #[test]
+    fn a_fault_is_never_masked() {
+        let mut m = HealthMachine::default();
+        let d = m.step(
+            doc(HealthState::Fault),
+            DriftNews {
+                detected: &["DRIFT_BORESIGHT"],
+            },
+        );
+        assert_eq!(d.state, HealthState::Fault);
+        // the drift is remembered: not CALIBRATED before the re-opened group converged
+        let d = m.step(doc(HealthState::Converging), DriftNews::default());
+        assert_eq!(d.state, HealthState::Recalibrating);
     }
 }

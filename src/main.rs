@@ -2,10 +2,10 @@
 
 use clap::{Parser, Subcommand, ValueEnum};
 use srecal::calib::paper_sre2;
+use srecal::calibrator::{Calibrator, DriftConfig};
 use srecal::dataset::Dataset;
 use srecal::document::Document;
 use srecal::estimator::Mode;
-use srecal::calibrator::{Calibrator, DriftConfig};
 use srecal::offline::{PriorSigmas, config, nominal_calibration, run_from, system_inputs};
 use srecal::persist::{Session, resume_calibrator};
 use srecal::report::table;

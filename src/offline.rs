@@ -1,10 +1,10 @@
 //! Step 1 over a whole dataset folder: the loop `srecal calibrate` and the tests run.
 
 use crate::calib::StereoCalibration;
+use crate::calibrator::{Calibrator, DriftConfig};
 use crate::camera::{RadialCamera, RadialParams};
 use crate::dataset::Dataset;
 use crate::document::Document;
-use crate::calibrator::{Calibrator, DriftConfig};
 use crate::estimator::{Config, EpochReport, Estimator, Mode};
 use crate::health::{HealthLimits, assess};
 use crate::layout::CALIB_DIM;
@@ -159,7 +159,11 @@ pub fn run_from(
     let mut reports = Vec::with_capacity(ds.epochs.len());
     let mut seconds = 0.0;
     let mut last = None;
-    for e in ds.epochs.iter().filter(|e| after.is_none_or(|a| u64::from(e.index) > a)) {
+    for e in ds
+        .epochs
+        .iter()
+        .filter(|e| after.is_none_or(|a| u64::from(e.index) > a))
+    {
         let t0 = Instant::now();
         let (doc, rep) = cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]);
         seconds += t0.elapsed().as_secs_f64();
@@ -172,11 +176,18 @@ pub fn run_from(
     }
     let (est, system) = cal.into_parts();
     // a resumed run with nothing left to do still ends at the saved document
-    let last = last.or_else(|| resume.map(|s| s.document.clone())).unwrap_or_else(|| {
-        let cov = est.calib_covariance();
-        let health = assess(&Default::default(), &sigma_summary(&cov), true, &HealthLimits::default());
-        document(est.calibration(), &cov, 0.0, 0, health)
-    });
+    let last = last
+        .or_else(|| resume.map(|s| s.document.clone()))
+        .unwrap_or_else(|| {
+            let cov = est.calib_covariance();
+            let health = assess(
+                &Default::default(),
+                &sigma_summary(&cov),
+                true,
+                &HealthLimits::default(),
+            );
+            document(est.calibration(), &cov, 0.0, 0, health)
+        });
     Outcome {
         last,
         reports,

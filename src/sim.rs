@@ -441,10 +441,7 @@ impl Scene {
             Some((e, cam)) if j >= *e => cam,
             _ => &self.right,
         };
-        let r = in_image(
-            right
-                .project(&mul(&self.to_right[j], &sub(&pl, &self.baseline)))?,
-        )?;
+        let r = in_image(right.project(&mul(&self.to_right[j], &sub(&pl, &self.baseline)))?)?;
         Some([l[0], l[1], r[0], r[1]])
     }
 }

@@ -262,7 +262,10 @@ mod tests {
                 if i == j && (CALIB + 4..CALIB + 7).contains(&i) {
                     want += sigma[i - CALIB - 4].powi(2);
                 }
-                assert!((p1[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()), "{i} {j}");
+                assert!(
+                    (p1[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()),
+                    "{i} {j}"
+                );
             }
             assert!(f.r[(i, i)] > 0.0);
         }

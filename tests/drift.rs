@@ -33,7 +33,8 @@ fn run(seed: u64, epochs: usize, points: usize, bump: Option<Bump>) -> (Vec<Docu
 }
 
 fn first_with(docs: &[Document], flag: &str) -> Option<usize> {
-    docs.iter().position(|d| d.health.flags.iter().any(|f| f == flag))
+    docs.iter()
+        .position(|d| d.health.flags.iter().any(|f| f == flag))
 }
 
 fn any_drift_before(docs: &[Document], k: usize) -> bool {
@@ -57,7 +58,10 @@ fn a_stereo_rotation_bump_is_flagged_reopened_and_reconverges() {
         ..Bump::default()
     };
     let (docs, truth) = run(3, 260, 400, Some(bump));
-    assert!(!any_drift_before(&docs, at as usize), "a false alarm before the bump");
+    assert!(
+        !any_drift_before(&docs, at as usize),
+        "a false alarm before the bump"
+    );
     let k = first_with(&docs, "DRIFT_STEREO").expect("the bump is flagged");
     assert!(k >= at as usize && k < at as usize + 15, "flagged at {k}");
     assert_eq!(docs[k].health.state, HealthState::DriftSuspected);
@@ -79,8 +83,16 @@ fn a_stereo_rotation_bump_is_flagged_reopened_and_reconverges() {
     let end = &docs[at as usize + 100];
     let pre = rot_error(&docs[at as usize - 1], &old);
     let post = rot_error(end, &new);
-    let sigma = end.stereo.sigma.rotvec_deg.iter().fold(0.0f64, |a, &b| a.max(b));
-    assert!(post < 3.0 * sigma.max(pre), "{post} vs pre {pre}, sigma {sigma}");
+    let sigma = end
+        .stereo
+        .sigma
+        .rotvec_deg
+        .iter()
+        .fold(0.0f64, |a, &b| a.max(b));
+    assert!(
+        post < 3.0 * sigma.max(pre),
+        "{post} vs pre {pre}, sigma {sigma}"
+    );
     assert!(rot_error(end, &old) > 0.05, "the estimate follows the bump");
 }
 
@@ -99,7 +111,11 @@ fn a_principal_point_shift_is_flagged_as_intrinsics() {
     let cy = |d: &Document| d.right.cy;
     let new = truth.bumped.as_ref().unwrap().1.right.to_params().cy;
     let end = &docs[at as usize + 60];
-    assert!((cy(end) - new).abs() < 3.0 * end.right.sigma.cy.max(0.05), "{} vs {new}", cy(end));
+    assert!(
+        (cy(end) - new).abs() < 3.0 * end.right.sigma.cy.max(0.05),
+        "{} vs {new}",
+        cy(end)
+    );
 }
 
 #[test]
@@ -121,5 +137,8 @@ fn a_boresight_bump_is_flagged_by_step_2() {
 fn no_false_alarm_over_a_nominal_drive() {
     let (docs, _) = run(1001, 600, 300, None);
     assert!(!any_drift_before(&docs, docs.len()));
-    assert!(docs.iter().any(|d| d.health.state == HealthState::Calibrated));
+    assert!(
+        docs.iter()
+            .any(|d| d.health.state == HealthState::Calibrated)
+    );
 }

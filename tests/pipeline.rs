@@ -6,7 +6,9 @@
 //! wait is bounded.
 
 use serialport::{SerialPort, TTYPort};
-use srecal::capture::synthetic::{self, Pacing, PairOptions, SyntheticConfig, SyntheticControl, monotonic_ns};
+use srecal::capture::synthetic::{
+    self, Pacing, PairOptions, SyntheticConfig, SyntheticControl, monotonic_ns,
+};
 use srecal::config::Config;
 use srecal::dataset::Dataset;
 use srecal::document::Document;
@@ -50,10 +52,17 @@ impl Clocks {
 fn hms(gps: f64) -> (String, String) {
     let unix = gps + GPS_EPOCH_UNIX - LEAP;
     let sod = unix.rem_euclid(86_400.0);
-    let (h, m, s) = ((sod / 3600.0) as u32, ((sod % 3600.0) / 60.0) as u32, sod % 60.0);
+    let (h, m, s) = (
+        (sod / 3600.0) as u32,
+        ((sod % 3600.0) / 60.0) as u32,
+        sod % 60.0,
+    );
     let days = (unix / 86_400.0).floor() as i64;
     let (y, mo, d) = civil(days);
-    (format!("{h:02}{m:02}{s:06.3}"), format!("{d:02},{mo:02},{y}"))
+    (
+        format!("{h:02}{m:02}{s:06.3}"),
+        format!("{d:02},{mo:02},{y}"),
+    )
 }
 
 /// Days since 1970-01-01 → (year, month, day) (Howard Hinnant's algorithm).
@@ -83,7 +92,9 @@ fn burst(t: f64, k: u64) -> String {
         "GPGGA,{time},{:02}{lat_m:07.4},N,00700.0000,E,4,12,0.8,250.0,M,48.0,M,,",
         lat_d as u32
     ));
-    s += &nmea(&format!("PASHR,{time},0.500,T,0.100,-0.200,,0.020,0.020,0.050,2,1"));
+    s += &nmea(&format!(
+        "PASHR,{time},0.500,T,0.100,-0.200,,0.020,0.020,0.050,2,1"
+    ));
     s += &novatel(&format!(
         "INSPVAA,COM1,0,31.0,FINESTEERING,{week},{sow:.3},00040000,5615,1541;{week},{sow:.3},{lat:.9},7.000000000,298.0,10.0,0.0,0.0,0.1,-0.2,0.5,INS_SOLUTION_GOOD"
     ));
@@ -298,7 +309,13 @@ impl Run {
     }
 
     /// The first document at or after `t` with (or without) `flag`, waiting up to `within`.
-    fn first(&self, t: Instant, flag: &str, with: bool, within: Duration) -> Option<(Instant, Document)> {
+    fn first(
+        &self,
+        t: Instant,
+        flag: &str,
+        with: bool,
+        within: Duration,
+    ) -> Option<(Instant, Document)> {
         let end = Instant::now() + within;
         loop {
             let hit = self
@@ -338,7 +355,11 @@ fn documents_come_out_of_the_pipeline_with_exposures_on_the_mark_times() {
     thread::sleep(Duration::from_millis(2500));
     let (s, docs) = run.stop();
     eprintln!("{s}");
-    let epochs: Vec<&Document> = docs.iter().map(|(_, d)| d).filter(|d| d.epoch > 0).collect();
+    let epochs: Vec<&Document> = docs
+        .iter()
+        .map(|(_, d)| d)
+        .filter(|d| d.epoch > 0)
+        .collect();
     assert!(s.epochs >= 15, "{} epochs in 2.5 s at 10 Hz", s.epochs);
     assert!(epochs.len() >= 15, "{} documents", epochs.len());
     assert!(s.marks.matched >= 10, "marks: {:?}", s.marks);
@@ -366,10 +387,17 @@ fn documents_come_out_of_the_pipeline_with_exposures_on_the_mark_times() {
     assert!(s.clock.accepted > 50, "{:?}", s.clock);
     // the estimator saw the rows (not LOW_FEATURES throughout)
     assert!(epochs.iter().any(|d| !flagged(d, "LOW_FEATURES")));
-    assert!(!flagged(last, "CAMERA_TIMEOUT") && !flagged(last, "GNSS_TIMEOUT"), "{:?}", last.health);
+    assert!(
+        !flagged(last, "CAMERA_TIMEOUT") && !flagged(last, "GNSS_TIMEOUT"),
+        "{:?}",
+        last.health
+    );
     // garbage and NaN fields were counted, and records went on
     let serial = s.serial.unwrap().decoder;
-    assert!(serial.invalid_fields >= 1 && serial.bad_checksums + serial.malformed >= 1, "{serial:?}");
+    assert!(
+        serial.invalid_fields >= 1 && serial.bad_checksums + serial.malformed >= 1,
+        "{serial:?}"
+    );
     assert!(s.solutions >= 20, "{} solutions", s.solutions);
 }
 
@@ -377,18 +405,35 @@ fn documents_come_out_of_the_pipeline_with_exposures_on_the_mark_times() {
 fn serial_close_and_reopen_gives_gnss_timeout_then_recovery() {
     let mut run = Run::start("gnss");
     thread::sleep(Duration::from_millis(1200));
-    assert!(run.first(Instant::now() - Duration::from_millis(400), "GNSS_TIMEOUT", false, Duration::from_secs(1)).is_some());
+    assert!(
+        run.first(
+            Instant::now() - Duration::from_millis(400),
+            "GNSS_TIMEOUT",
+            false,
+            Duration::from_secs(1)
+        )
+        .is_some()
+    );
     let closed = Instant::now();
     run.gnss.close();
     let (at, _) = run
         .first(closed, "GNSS_TIMEOUT", true, Duration::from_secs(2))
         .expect("no GNSS_TIMEOUT after the port closed");
-    assert!(at - closed < Duration::from_secs(1), "GNSS_TIMEOUT after {:?}", at - closed);
+    assert!(
+        at - closed < Duration::from_secs(1),
+        "GNSS_TIMEOUT after {:?}",
+        at - closed
+    );
     thread::sleep(Duration::from_millis(300));
     let reopened = Instant::now();
     run.gnss.reopen();
     let (back, doc) = run
-        .first(reopened + Duration::from_millis(100), "GNSS_TIMEOUT", false, Duration::from_secs(3))
+        .first(
+            reopened + Duration::from_millis(100),
+            "GNSS_TIMEOUT",
+            false,
+            Duration::from_secs(3),
+        )
         .expect("GNSS_TIMEOUT did not clear after the port came back");
     eprintln!("recovered after {:?}: {:?}", back - reopened, doc.health);
     let (s, _) = run.stop();
@@ -405,11 +450,20 @@ fn camera_stall_gives_camera_timeout_within_half_a_second_then_a_clock_jump_time
     let (at, _) = run
         .first(stalled, "CAMERA_TIMEOUT", true, Duration::from_secs(2))
         .expect("no CAMERA_TIMEOUT while the right camera stalled");
-    assert!(at - stalled < Duration::from_millis(500), "CAMERA_TIMEOUT after {:?}", at - stalled);
+    assert!(
+        at - stalled < Duration::from_millis(500),
+        "CAMERA_TIMEOUT after {:?}",
+        at - stalled
+    );
     run.controls.1.set_stalled(false);
     let released = Instant::now();
-    run.first(released + Duration::from_millis(100), "CAMERA_TIMEOUT", false, Duration::from_secs(2))
-        .expect("CAMERA_TIMEOUT did not clear");
+    run.first(
+        released + Duration::from_millis(100),
+        "CAMERA_TIMEOUT",
+        false,
+        Duration::from_secs(2),
+    )
+    .expect("CAMERA_TIMEOUT did not clear");
     // both cameras' clock steps 0.4 s forward
     let jumped = Instant::now();
     run.controls.0.jump_clock(400_000_000);
@@ -420,15 +474,30 @@ fn camera_stall_gives_camera_timeout_within_half_a_second_then_a_clock_jump_time
     let (s, docs) = run.stop();
     eprintln!("{s}");
     assert!(s.camera_timeouts[1] >= 1 && s.time_steps >= 1);
-    let after: Vec<&Document> = docs.iter().filter(|(t, _)| *t > jumped).map(|(_, d)| d).collect();
+    let after: Vec<&Document> = docs
+        .iter()
+        .filter(|(t, _)| *t > jumped)
+        .map(|(_, d)| d)
+        .collect();
     let epochs = after.iter().map(|d| d.epoch).max().unwrap_or(0);
-    let before = docs.iter().filter(|(t, _)| *t <= jumped).map(|(_, d)| d.epoch).max().unwrap_or(0);
+    let before = docs
+        .iter()
+        .filter(|(t, _)| *t <= jumped)
+        .map(|(_, d)| d.epoch)
+        .max()
+        .unwrap_or(0);
     assert!(epochs > before, "epochs went on after the jump");
 }
 
 fn shared_data(p: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(p);
-    assert!(d.exists(), "{} is missing (the real samples of ../shared/data)", d.display());
+    let d = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(p);
+    assert!(
+        d.exists(),
+        "{} is missing (the real samples of ../shared/data)",
+        d.display()
+    );
     d
 }
 
@@ -440,14 +509,20 @@ fn replay(path: &Path) -> (Summary, Vec<Document>) {
 
 #[test]
 fn replay_runs_on_the_kitti_and_euroc_samples() {
-    let (s, docs) = replay(&shared_data("kitti-raw-mini/2011_09_26/2011_09_26_drive_0001_sync"));
+    let (s, docs) = replay(&shared_data(
+        "kitti-raw-mini/2011_09_26/2011_09_26_drive_0001_sync",
+    ));
     assert_eq!((s.epochs, s.unpaired, docs.len()), (10, 0, 10), "{s}");
     assert_eq!(s.epochs_without_nav, 0, "OXTS covers every frame");
     // KITTI frame numbers are the epochs (0–5, 25, 45, 65, 85)
     assert_eq!(docs.last().unwrap().epoch, 85);
     let (s, docs) = replay(&shared_data("euroc-micro"));
     assert_eq!((s.epochs, s.unpaired, docs.len()), (40, 0, 40), "{s}");
-    assert!(docs.iter().all(|d| !d.health.flags.iter().any(|f| f == "GNSS_TIMEOUT")), "EuRoC has no GPS/INS: none is expected");
+    assert!(
+        docs.iter()
+            .all(|d| !d.health.flags.iter().any(|f| f == "GNSS_TIMEOUT")),
+        "EuRoC has no GPS/INS: none is expected"
+    );
 }
 
 #[test]
@@ -472,7 +547,10 @@ fn replay_of_a_simulated_dataset_gives_the_offline_documents() {
     // frame stamps are whole nanoseconds
     assert_eq!(a.epoch, b.epoch);
     assert!((a.t - b.t).abs() < 1e-6, "{} {}", a.t, b.t);
-    assert_eq!(a.stereo.baseline_m, b.stereo.baseline_m, "the same filter on the same rows");
+    assert_eq!(
+        a.stereo.baseline_m, b.stereo.baseline_m,
+        "the same filter on the same rows"
+    );
     assert_eq!(a.left.f, b.left.f);
     assert_eq!(a.health, b.health);
 }
@@ -505,18 +583,65 @@ fn record_writes_a_dataset_that_replays() {
         path: link,
         ..SerialConfig::default()
     };
-    let r = srecal::daemon::record_from(&out, &cfg, Box::new(left), Box::new(right), GnssInput::Serial(serial), Some(1.5))
-        .unwrap();
+    let r = srecal::daemon::record_from(
+        &out,
+        &cfg,
+        Box::new(left),
+        Box::new(right),
+        GnssInput::Serial(serial),
+        Some(1.5),
+    )
+    .unwrap();
     eprintln!("{r:?}");
-    assert!(r.epochs >= 8 && r.images == 2 * r.epochs && r.write_errors == 0, "{r:?}");
+    assert!(
+        r.epochs >= 8 && r.images == 2 * r.epochs && r.write_errors == 0,
+        "{r:?}"
+    );
     assert!(r.gpsins >= 8, "{r:?}");
     let ds = Dataset::read(&out).unwrap();
     assert_eq!(ds.epochs.len(), r.epochs);
     assert!(ds.epochs.windows(2).all(|w| w[1].t > w[0].t));
-    assert!((ds.epochs[1].t - GPS0).abs() < 5.0, "epoch times on the GPS clock: {}", ds.epochs[1].t);
-    let img = srecal::capture::pgm::read(&out.join("left").join(srecal::capture::dataset::file_name(ds.epochs[0].index))).unwrap();
+    assert!(
+        (ds.epochs[1].t - GPS0).abs() < 5.0,
+        "epoch times on the GPS clock: {}",
+        ds.epochs[1].t
+    );
+    let img = srecal::capture::pgm::read(
+        &out.join("left")
+            .join(srecal::capture::dataset::file_name(ds.epochs[0].index)),
+    )
+    .unwrap();
     assert_eq!((img.width, img.height), (64, 48));
     let (s, docs) = replay(&out);
     assert_eq!(s.epochs as usize, r.epochs, "{s}");
     assert_eq!(docs.len(), r.epochs);
+}
+
+#[test]
+fn board_profiles_are_valid_configurations() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("boards");
+    for b in ["x86_64-vehicle-pc", "jetson-orin", "raspberry-pi-5"] {
+        let cfg = srecal::config::load(&dir.join(format!("{b}.toml")))
+            .unwrap_or_else(|e| panic!("boards/{b}.toml: {e}"));
+        assert!(
+            cfg.cameras.left.device.starts_with("/dev/srecal/"),
+            "{b}: udev names"
+        );
+        assert_eq!(
+            cfg.persistence.state_dir,
+            Path::new("/var/lib/srecal"),
+            "{b}: the unit's StateDirectory"
+        );
+    }
+    let unit = std::fs::read_to_string(dir.join("srecal.service")).unwrap();
+    for key in [
+        "User=srecal",
+        "SupplementaryGroups=video dialout",
+        "NoNewPrivileges=yes",
+        "ProtectSystem=strict",
+        "StateDirectory=srecal",
+        "Restart=on-failure",
+    ] {
+        assert!(unit.lines().any(|l| l == key), "srecal.service lacks {key}");
+    }
 }

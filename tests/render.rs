@@ -298,22 +298,6 @@ fn out_of_range_queries_are_none() {
     );
 }
 
-fn read_pgm(path: &std::path::Path) -> (usize, usize, Vec<u8>) {
-    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let text_end = b
-        .iter()
-        .enumerate()
-        .filter(|(_, c)| **c == b'\n')
-        .nth(2)
-        .map(|(i, _)| i)
-        .expect("a PGM header");
-    let head = std::str::from_utf8(&b[..text_end]).unwrap();
-    let f: Vec<&str> = head.split_whitespace().collect();
-    assert_eq!((f[0], f[3]), ("P5", "255"), "{head}");
-    let (w, h) = (f[1].parse().unwrap(), f[2].parse().unwrap());
-    (w, h, b[text_end + 1..].to_vec())
-}
-
 #[test]
 fn simulate_images_writes_readable_pgms() {
     let dir = std::env::temp_dir().join(format!("srecal-render-{}", std::process::id()));
@@ -331,7 +315,15 @@ fn simulate_images_writes_readable_pgms() {
     );
     for side in ["left", "right"] {
         for k in 0..3 {
-            let (w, h, data) = read_pgm(&dir.join(side).join(format!("{k:06}.pgm")));
+            let path = dir.join(side).join(format!("{k:06}.pgm"));
+            let head = std::fs::read(&path).unwrap();
+            assert!(
+                head.starts_with(b"P5\n640 480\n255\n"),
+                "{}",
+                path.display()
+            );
+            let img = srecal::capture::pgm::read(&path).unwrap();
+            let (w, h, data) = (img.width, img.height, img.data);
             assert_eq!((w, h, data.len()), (640, 480, 640 * 480));
             let mean = data.iter().map(|&x| x as f64).sum::<f64>() / data.len() as f64;
             assert!(mean > 40.0 && mean < 220.0, "{side} {k}: mean {mean}");

@@ -5,8 +5,8 @@ use rand::{Rng, SeedableRng, rngs::StdRng};
 use srecal::dataset::GpsIns;
 use srecal::gnss::{Record, TimeRef};
 use srecal::sync::{
-    Assembler, ClockConfig, ClockModel, LEAP_SECONDS, MarkMatch, Marks, NavGap, NavWindow,
-    Pairer, Side, StampCheck, Timeline, Update,
+    Assembler, ClockConfig, ClockModel, LEAP_SECONDS, MarkMatch, Marks, NavGap, NavWindow, Pairer,
+    Side, StampCheck, Timeline, Update,
 };
 
 /// A host clock against GPS: gps(host) = gps0 + (host − host0)·(1 + drift).
@@ -92,7 +92,11 @@ fn late_messages_are_held_and_do_not_move_the_model() {
     assert!(m.counters().late >= 2);
     let h = c.host0_ns + 99 * 100_000_000;
     let (a, b) = (m.to_gps(h).unwrap(), clean.to_gps(h).unwrap());
-    assert!((a - b).abs() < 0.0005, "late messages moved the model by {} s", a - b);
+    assert!(
+        (a - b).abs() < 0.0005,
+        "late messages moved the model by {} s",
+        a - b
+    );
 }
 
 #[test]
@@ -123,8 +127,14 @@ fn stale_first_messages_do_not_make_a_jump() {
     };
     let mut m = ClockModel::new(ClockConfig::default());
     // two messages that waited 80 ms in the port's buffer before it was opened
-    assert_eq!(m.update(c.host0_ns + 80_000_000, c.gps(c.host0_ns)), Update::Accepted);
-    assert_eq!(m.update(c.host0_ns + 81_000_000, c.gps(c.host0_ns + 1_000_000)), Update::Accepted);
+    assert_eq!(
+        m.update(c.host0_ns + 80_000_000, c.gps(c.host0_ns)),
+        Update::Accepted
+    );
+    assert_eq!(
+        m.update(c.host0_ns + 81_000_000, c.gps(c.host0_ns + 1_000_000)),
+        Update::Accepted
+    );
     let later = TrueClock {
         host0_ns: c.host0_ns + 100_000_000,
         gps0: c.gps(c.host0_ns + 100_000_000),
@@ -142,7 +152,11 @@ fn invalid_samples_are_ignored() {
     let mut m = ClockModel::new(ClockConfig::default());
     assert_eq!(m.update(10, f64::NAN), Update::Invalid);
     assert_eq!(m.update(10, 1.0), Update::Accepted);
-    assert_eq!(m.update(10, 1.1), Update::Invalid, "host time not increasing");
+    assert_eq!(
+        m.update(10, 1.1),
+        Update::Invalid,
+        "host time not increasing"
+    );
     assert_eq!(m.counters().invalid, 2);
 }
 
@@ -174,17 +188,31 @@ fn marks_lock_by_time_then_follow_the_sequence() {
         marks.push(exposure(seq));
     }
     let predicted = |seq: u32| Some(exposure(seq) + 0.004); // clock model error 4 ms
-    assert_eq!(marks.lookup(101, predicted(101)), MarkMatch::Missing, "before any mark");
-    assert_eq!(marks.lookup(103, predicted(103)), MarkMatch::Found(exposure(103)));
+    assert_eq!(
+        marks.lookup(101, predicted(101)),
+        MarkMatch::Missing,
+        "before any mark"
+    );
+    assert_eq!(
+        marks.lookup(103, predicted(103)),
+        MarkMatch::Found(exposure(103))
+    );
     // locked: the sequence picks the mark even without a prediction
     assert_eq!(marks.lookup(106, None), MarkMatch::Found(exposure(106)));
-    assert_eq!(marks.lookup(111, predicted(111)), MarkMatch::Pending, "not arrived yet");
+    assert_eq!(
+        marks.lookup(111, predicted(111)),
+        MarkMatch::Pending,
+        "not arrived yet"
+    );
     // the mark of 110 is lost on the line; 111.. arrive: the count shifts, the
     // prediction catches it and the lock is found again
     for seq in 111..115 {
         marks.push(exposure(seq));
     }
-    assert_eq!(marks.lookup(112, predicted(112)), MarkMatch::Found(exposure(112)));
+    assert_eq!(
+        marks.lookup(112, predicted(112)),
+        MarkMatch::Found(exposure(112))
+    );
     assert_eq!(marks.lookup(110, predicted(110)), MarkMatch::Missing);
     assert!(marks.counters().locks >= 2);
 }
@@ -206,8 +234,9 @@ fn pairs_within_tolerance_and_gives_up_on_lonely_frames() {
         }
         // right 1.5 ms later; frame 6 is 5 ms off (outside the tolerance)
         let dt = if k == 6 { 5_000_000 } else { 1_500_000 };
-        if let Some(x) = p.push(Side::Right, t + dt, 100 + k as u32, |s, x| lonely.push((s, x)))
-        {
+        if let Some(x) = p.push(Side::Right, t + dt, 100 + k as u32, |s, x| {
+            lonely.push((s, x))
+        }) {
             pairs.push(x);
         }
     }
@@ -243,9 +272,16 @@ fn nav_window_interpolates_and_reports_gaps() {
     // heading wraps through north
     let g = w.at(0.75).unwrap();
     assert!((g.h_m - 100.75).abs() < 1e-9);
-    assert!((g.heading_deg - (359.0 + 1.5 - 360.0)).abs() < 1e-9, "{}", g.heading_deg);
+    assert!(
+        (g.heading_deg - (359.0 + 1.5 - 360.0)).abs() < 1e-9,
+        "{}",
+        g.heading_deg
+    );
     assert_eq!(w.at(0.95), Err(NavGap::NotYet));
-    assert!(matches!(w.at(1.6), Err(NavGap::Gap { .. })), "0.7 s after the last");
+    assert!(
+        matches!(w.at(1.6), Err(NavGap::Gap { .. })),
+        "0.7 s after the last"
+    );
     w.push(gi(2.0, 0.0)); // a 1.1 s gap
     assert!(matches!(w.at(1.5), Err(NavGap::Gap { gap_s }) if (gap_s - 1.1).abs() < 1e-9));
     assert_eq!(w.at(-1.0), Err(NavGap::TooOld));
@@ -295,8 +331,13 @@ fn timeline_and_assembler_join_nmea_position_and_pashr_attitude() {
     assert!((gp - g).abs() < 1e-6);
     let mut a = Assembler::default();
     assert!(a.push(&gga, g).is_none(), "position alone");
-    let s = a.push(&pashr, gp).expect("position + attitude of one instant");
+    let s = a
+        .push(&pashr, gp)
+        .expect("position + attitude of one instant");
     assert_eq!((s.lat_deg, s.h_m, s.heading_deg), (45.0, 300.0, 90.0));
     assert!(a.push(&pashr, gp).is_none(), "one solution per instant");
-    assert!(Timeline::default().gps_time(&pashr).is_none(), "undated, no day known");
+    assert!(
+        Timeline::default().gps_time(&pashr).is_none(),
+        "undated, no day known"
+    );
 }

@@ -1,6 +1,6 @@
 //! Drift detection figures, printed as Markdown tables.
 //!
-//!     cargo run --release --example drift -- bumps [seeds=3]
+//!     cargo run --release --example drift -- bumps [seeds=3] [at=300] [epochs=600]
 //!     cargo run --release --example drift -- nominal [runs=45] [epochs=600]
 //!
 //! `bumps`: per seed, a 0.1° stereo-rotation bump, a 1 px principal-point shift of the
@@ -13,8 +13,8 @@
 use srecal::calib::{StereoCalibration, SystemCalibration};
 use srecal::calibrator::{Calibrator, DriftConfig};
 use srecal::dataset::Dataset;
-use srecal::offline::{PriorSigmas, config, nominal_calibration, system_inputs};
 use srecal::estimator::Mode;
+use srecal::offline::{PriorSigmas, config, nominal_calibration, system_inputs};
 use srecal::sim::{Bump, GnssNoise, SimOptions, SimTruth, simulate_with_truth};
 use srecal::so3;
 
@@ -48,7 +48,13 @@ impl Kind {
     }
 
     /// The group's error: degrees for rotations, px for the principal point.
-    fn error(self, cal: &StereoCalibration, sys: Option<&SystemCalibration>, truth: &SimTruth, k: u32) -> f64 {
+    fn error(
+        self,
+        cal: &StereoCalibration,
+        sys: Option<&SystemCalibration>,
+        truth: &SimTruth,
+        k: u32,
+    ) -> f64 {
         let st = truth.stereo_at(k);
         match self {
             Kind::Stereo => angle_deg(&cal.rot_rl, &st.rot_rl),
@@ -138,26 +144,51 @@ fn bump_run(seed: u64, kind: Kind, at: u32, epochs: usize, points: usize) -> Out
     out
 }
 
-fn bumps(seeds: u64) {
-    println!("| seed | bump | epochs to flag | other flags (epoch) | error before | error +100 | ratio |");
+fn bumps(seeds: u64, at: u32, epochs: usize) {
+    println!(
+        "| seed | bump | epochs to flag | other flags (epoch) | error before | error +100 | ratio |"
+    );
     println!("|---|---|---|---|---|---|---|");
+    let mut sums = [(0.0, 0.0); 3];
     for seed in 1..=seeds {
-        for (kind, name, unit) in [
+        for (j, (kind, name, unit)) in [
             (Kind::Stereo, "stereo rotation 0.1°", "°"),
             (Kind::Principal, "right cx 1 px", "px"),
             (Kind::Boresight, "bore-sight 0.2°", "°"),
-        ] {
-            let o = bump_run(seed, kind, 300, 600, 850);
-            let others: Vec<String> = o.other_flags.iter().map(|(k, f)| format!("{f} ({k})")).collect();
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let o = bump_run(seed, kind, at, epochs, 850);
+            sums[j].0 += o.before * o.before;
+            sums[j].1 += o.after * o.after;
+            let others: Vec<String> = o
+                .other_flags
+                .iter()
+                .map(|(k, f)| format!("{f} ({k})"))
+                .collect();
             println!(
                 "| {seed} | {name} | {} | {} | {:.4} {unit} | {:.4} {unit} | {:.2} |",
                 o.first_flag.map_or("—".into(), |k| k.to_string()),
-                if others.is_empty() { "none".into() } else { others.join(", ") },
+                if others.is_empty() {
+                    "none".into()
+                } else {
+                    others.join(", ")
+                },
                 o.before,
                 o.after,
                 o.after / o.before
             );
         }
+    }
+    for (name, (b, a)) in ["stereo rotation", "right cx", "bore-sight"]
+        .iter()
+        .zip(sums)
+    {
+        println!(
+            "RMS over seeds, {name}: after/before = {:.2}",
+            (a / b).sqrt()
+        );
     }
 }
 
@@ -178,9 +209,14 @@ fn nominal(runs: u64, epochs: usize) {
                 alarms.push((seed, k, f.clone()));
             }
         });
-        eprintln!("seed {seed}: {total} epochs so far, {} alarms", alarms.len());
+        eprintln!(
+            "seed {seed}: {total} epochs so far, {} alarms",
+            alarms.len()
+        );
     }
-    println!("| runs | epochs each | epochs in all | false alarms | max window sum / threshold (L, R, stereo, mount) |");
+    println!(
+        "| runs | epochs each | epochs in all | false alarms | max window sum / threshold (L, R, stereo, mount) |"
+    );
     println!("|---|---|---|---|---|");
     println!(
         "| {runs} | {epochs} | {total} | {} | {:.2}, {:.2}, {:.2}, {:.2} |",
@@ -197,13 +233,18 @@ fn nominal(runs: u64, epochs: usize) {
 
 /// The statistics without re-opening: mean T/dof per group and the alarms that would fire.
 fn diag(seed: u64, epochs: usize) {
-    let bump = std::env::var("BUMP").ok().map(|_| Kind::Boresight.bump(300));
+    let bump = std::env::var("BUMP")
+        .ok()
+        .map(|_| Kind::Boresight.bump(300));
     let (ds, _) = simulate_with_truth(&options(seed, epochs, 850, bump));
     let mut cal = Calibrator::new(
         nominal_calibration(&ds),
         config(&ds, Mode::Full, &PriorSigmas::default()),
         system_inputs(&ds),
-        DriftConfig { enabled: false, ..DriftConfig::default() },
+        DriftConfig {
+            enabled: false,
+            ..DriftConfig::default()
+        },
     );
     let mut acc = [(0.0, 0usize, 0usize); 4];
     for e in &ds.epochs {
@@ -215,12 +256,22 @@ fn diag(seed: u64, epochs: usize) {
         }
         if e.index % 50 == 0 || cal.stats[3].alarm || (290..340).contains(&e.index) {
             let s = &cal.stats[3];
-            let obs = cal.system_estimator().and_then(|s| s.estimate()).map(|e| e.observed);
-            eprintln!("{}: mount T {:.1}/{} sum {:.1}/{} thr {:.1} {obs:?}", e.index, s.t, s.dof, s.sum, s.sum_dof, s.threshold);
+            let obs = cal
+                .system_estimator()
+                .and_then(|s| s.estimate())
+                .map(|e| e.observed);
+            eprintln!(
+                "{}: mount T {:.1}/{} sum {:.1}/{} thr {:.1} {obs:?}",
+                e.index, s.t, s.dof, s.sum, s.sum_dof, s.threshold
+            );
         }
     }
     for (name, a) in ["left", "right", "stereo", "mount"].iter().zip(acc) {
-        println!("{name}: mean T/dof {:.2}, alarms {}", a.0 / a.1.max(1) as f64, a.2);
+        println!(
+            "{name}: mean T/dof {:.2}, alarms {}",
+            a.0 / a.1.max(1) as f64,
+            a.2
+        );
     }
 }
 
@@ -228,9 +279,11 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let num = |i: usize, d: u64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
     match args.first().map(String::as_str) {
-        Some("bumps") => bumps(num(1, 3)),
+        Some("bumps") => bumps(num(1, 3), num(2, 300) as u32, num(3, 600) as usize),
         Some("diag") => diag(num(1, 1), num(2, 600) as usize),
         Some("nominal") => nominal(num(1, 45), num(2, 600) as usize),
-        _ => eprintln!("usage: drift bumps [seeds] | drift nominal [runs] [epochs]"),
+        _ => eprintln!(
+            "usage: drift bumps [seeds] [at] [epochs] | drift diag [seed] [epochs] | drift nominal [runs] [epochs]"
+        ),
     }
 }

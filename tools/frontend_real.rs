@@ -1,1 +1,187 @@
-fn main() {}
+//! The front end on the real samples in ../shared/data, printed as Markdown tables:
+//!
+//!     cargo run --release --example frontend_real
+//!
+//! KITTI raw 2011_09_26_drive_0001 (rectified 1242×375; frames 0–5 consecutive, then 25,
+//! 45, 65, 85): stereo matches per frame, their vertical disparity v_R − v_L (0 for a
+//! rectified pair), 4-view rows on consecutive frames (no motion prediction: the wide
+//! no-motion window). EuRoC V1_01_easy (752×480, 40 frames, almost still): the front end
+//! matches under the three-term radial fit of each Kalibr camera; the residuals are
+//! measured under Kalibr's own radtan models and extrinsics. Times are wall time per
+//! `process` (the machine may be shared).
+
+use nalgebra::{Matrix3, Vector3};
+use srecal::calib::StereoCalibration;
+use srecal::camera::RadialCamera;
+use srecal::capture::FrameBuf;
+use srecal::frontend::evaluate::{Radtan, epipolar_residual_px, euroc_stereo};
+use srecal::frontend::{Config, FrontEnd, Geometry};
+use srecal::replay::{Frame, euroc, kitti};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// An 8-bit grey PNG into `buf` (RGB is converted to luma).
+fn load_png(path: &Path, buf: &mut FrameBuf) -> Result<(), String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut reader = png::Decoder::new(file)
+        .read_info()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut data = vec![0; reader.output_buffer_size()];
+    let info = reader
+        .next_frame(&mut data)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    if info.bit_depth != png::BitDepth::Eight {
+        return Err(format!("{}: not an 8-bit image", path.display()));
+    }
+    let channels = info.color_type.samples();
+    buf.resize(info.width, info.height);
+    for (o, px) in buf.data.iter_mut().zip(data.chunks_exact(channels)) {
+        *o = match channels {
+            1 | 2 => px[0],
+            _ => ((px[0] as u32 * 77 + px[1] as u32 * 150 + px[2] as u32 * 29) >> 8) as u8,
+        };
+    }
+    Ok(())
+}
+
+struct Summary {
+    frames: usize,
+    matches: Vec<usize>,
+    rows: Vec<usize>,
+    residuals: Vec<f64>,
+    ms: Vec<f64>,
+}
+
+/// Runs the front end over `frames`, measuring each frame's stereo matches with `residual`.
+fn run(
+    frames: &[Frame],
+    cal: &StereoCalibration,
+    cfg: Config,
+    sigma: f64,
+    residual: impl Fn([f64; 2], [f64; 2]) -> f64,
+) -> Result<Summary, String> {
+    let (mut l, mut r) = (FrameBuf::default(), FrameBuf::default());
+    load_png(&frames[0].left, &mut l)?;
+    let mut fe = FrontEnd::new(l.width, l.height, cfg);
+    let mut s = Summary {
+        frames: 0,
+        matches: Vec::new(),
+        rows: Vec::new(),
+        residuals: Vec::new(),
+        ms: Vec::new(),
+    };
+    for f in frames {
+        load_png(&f.left, &mut l)?;
+        load_png(&f.right, &mut r)?;
+        let geo = Geometry {
+            calib: cal,
+            epipolar_sigma_px: sigma,
+            motion: None,
+        };
+        let t0 = Instant::now();
+        let st = fe
+            .process(f.index, &l, &r, &geo)
+            .map_err(|e| e.to_string())?;
+        s.ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        s.frames += 1;
+        s.matches.push(fe.features().len());
+        if st.offered > 0 {
+            s.rows.push(st.rows);
+        }
+        for ft in fe.features() {
+            s.residuals.push(residual(ft.left, ft.right));
+        }
+    }
+    Ok(s)
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn mean(v: &[usize]) -> f64 {
+    v.iter().sum::<usize>() as f64 / v.len().max(1) as f64
+}
+
+fn print(name: &str, what: &str, s: &Summary) {
+    let within = s.residuals.iter().filter(|r| r.abs() <= 1.0).count() as f64
+        / s.residuals.len().max(1) as f64;
+    println!(
+        "| {name} | {} | {:.0} | {:.0} | {what} | {:.3} | {:+.3} | {:.3} | {:.1} % | {:.1} |",
+        s.frames,
+        mean(&s.matches),
+        mean(&s.rows),
+        rms(&s.residuals),
+        s.residuals.iter().sum::<f64>() / s.residuals.len().max(1) as f64,
+        median(&s.residuals.iter().map(|x| x.abs()).collect::<Vec<_>>()),
+        100.0 * within,
+        median(&s.ms)
+    );
+}
+
+fn main() -> Result<(), String> {
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+    println!(
+        "| set | frames | stereo matches / frame | 4-view rows / consecutive frame | residual | RMS px | mean px | median abs px | within 1 px | median ms / frame |"
+    );
+    println!("|---|---:|---:|---:|---|---:|---:|---:|---:|---:|");
+
+    let drive = kitti::read(&data.join("kitti-raw-mini/2011_09_26/2011_09_26_drive_0001_sync"))
+        .map_err(|e| e.to_string())?;
+    let c = &drive.calib;
+    let cam = RadialCamera::nominal(c.fx, c.cx, c.cy);
+    let cal = StereoCalibration {
+        left: cam,
+        right: cam,
+        baseline: Vector3::new(c.baseline_m, 0.0, 0.0),
+        rot_rl: Matrix3::identity(),
+    };
+    let cfg = Config {
+        min_depth: 5.0,
+        ..Config::default()
+    };
+    let s = run(&drive.frames, &cal, cfg, 0.3, |l, r| r[1] - l[1])?;
+    print("KITTI 0001 (rectified)", "v_R − v_L", &s);
+
+    let set = euroc::read(&data.join("euroc-micro/mav0")).map_err(|e| e.to_string())?;
+    let cal = euroc_stereo(&set);
+    let (r0, r1) = (Radtan::from_euroc(&set.cam0), Radtan::from_euroc(&set.cam1));
+    let t = set.right_to_left();
+    let rot = t.fixed_view::<3, 3>(0, 0).into_owned();
+    let b = set.baseline_m();
+    let cfg = Config {
+        min_depth: 0.8,
+        ..Config::default()
+    };
+    let s = run(&set.frames, &cal, cfg, 1.0, |l, r| {
+        epipolar_residual_px(&r0, &r1, &rot, &b, l, r)
+    })?;
+    print("EuRoC V1_01 (Kalibr radtan)", "epipolar distance", &s);
+    // the radial fit itself: how far its epipolar curves sit from Kalibr's
+    let s = run(&set.frames[..2], &cal, cfg, 1.0, |l, r| {
+        let a = cal.left.unproject_ray(l);
+        let bb = cal.rot_rl * cal.right.unproject_ray(r);
+        let n = cal.baseline.cross(&a).normalize();
+        let s = bb.normalize().dot(&n);
+        cal.right.f() * s / (1.0 - s * s).sqrt()
+    })?;
+    print("EuRoC V1_01 (its radial fit)", "epipolar distance", &s);
+    Ok(())
+}
+
+trait Ray {
+    fn unproject_ray(&self, px: [f64; 2]) -> Vector3<f64>;
+}
+
+impl Ray for RadialCamera {
+    fn unproject_ray(&self, px: [f64; 2]) -> Vector3<f64> {
+        use srecal::camera::CameraModel;
+        self.unproject(&nalgebra::Vector2::new(px[0], px[1])).ray
+    }
+}

@@ -80,8 +80,11 @@ impl std::error::Error for CaptureError {}
 pub trait FrameSource: Send {
     /// Waits up to `timeout` for the next frame and writes it into `buf` (resized to the
     /// frame's size).
-    fn next_frame(&mut self, buf: &mut FrameBuf, timeout: Duration)
-    -> Result<FrameMeta, CaptureError>;
+    fn next_frame(
+        &mut self,
+        buf: &mut FrameBuf,
+        timeout: Duration,
+    ) -> Result<FrameMeta, CaptureError>;
 
     /// Human-readable name for logs ("/dev/v4l/by-id/…", "synthetic left", …).
     fn name(&self) -> &str;

@@ -18,6 +18,7 @@
 //!
 //! Every buffer is allocated by [`FrontEnd::new`]; `process` does not allocate.
 
+pub mod evaluate;
 pub mod harris;
 pub mod image;
 pub mod sad;
@@ -79,7 +80,7 @@ pub struct Geometry<'a> {
     /// The current calibration estimate.
     pub calib: &'a StereoCalibration,
     /// 1σ (px) of the vertical position of the epipolar curve under the estimate's
-    /// uncertainty; the stereo search band is ± ⌈3σ⌉ + 1 rows (at most 8).
+    /// uncertainty; the stereo search band is ± ⌈3σ⌉ + 1 rows (at most 12).
     pub epipolar_sigma_px: f64,
     /// The motion since the previous frame, when a GPS/INS or IMU provides it.
     pub motion: Option<&'a RelativeMotion>,
@@ -109,14 +110,16 @@ impl Default for Config {
             harris: HarrisConfig::default(),
             max_features: 900,
             min_depth: 4.0,
+            // measured on the rendered replica (frontend_sim): 24 / 0.9 / 3 px left
+            // 7.2 % outlier rows, these 5.5 % at two thirds of the rows
             limits: MatchLimits {
-                max_mean_sad: 24.0,
-                uniqueness: 0.9,
+                max_mean_sad: 20.0,
+                uniqueness: 0.8,
             },
             radius: 6,
             radius_no_motion: 15,
             min_distance_px: 8.0,
-            gate_px: 3.0,
+            gate_px: 2.0,
         }
     }
 }
@@ -324,7 +327,7 @@ impl FrontEnd {
         StereoSearch {
             calib: geo.calib,
             rho_max: 1.0 / self.cfg.min_depth.max(1e-3),
-            band: ((3.0 * geo.epipolar_sigma_px.max(0.0)).ceil() as i32 + 1).min(8),
+            band: ((3.0 * geo.epipolar_sigma_px.max(0.0)).ceil() as i32 + 1).min(12),
             window: self.cfg.radius,
             limits: self.cfg.limits,
         }

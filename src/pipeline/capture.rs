@@ -24,7 +24,17 @@ pub(super) fn spawn(
     let blocking = settings.backpressure == Backpressure::Block;
     thread::Builder::new()
         .name(format!("capture-{}", side.name()))
-        .spawn(move || run(side, source.as_mut(), &pool, &out, &shared, timeout, blocking))
+        .spawn(move || {
+            run(
+                side,
+                source.as_mut(),
+                &pool,
+                &out,
+                &shared,
+                timeout,
+                blocking,
+            )
+        })
         .expect("cannot spawn a capture thread")
 }
 
@@ -52,7 +62,11 @@ fn run(
         match source.next_frame(&mut buf, timeout) {
             Ok(meta) => {
                 if outage {
-                    eprintln!("srecal: camera {} ({}): frames again", side.name(), source.name());
+                    eprintln!(
+                        "srecal: camera {} ({}): frames again",
+                        side.name(),
+                        source.name()
+                    );
                     outage = false;
                 }
                 shared.flags.set(flag, false);

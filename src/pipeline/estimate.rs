@@ -1,5 +1,5 @@
 //! The estimator stage: each epoch through the calibrator (step 1, drift monitors, step
-//! 2 unless GNSS_TIMEOUT) with the sensor flags of the moment; the state saved when due
+//! 2 on the epoch's GPS/INS solution unless GNSS_TIMEOUT) with the sensor flags of the moment; the state saved when due
 //! and at the end. Without epochs (a stalled camera) it still publishes the current
 //! calibration with the flags every `status_every`.
 
@@ -50,7 +50,10 @@ pub(super) fn spawn(
                     }
                     Err(RecvTimeoutError::Timeout) => {
                         let doc = status(&cal, last.as_ref(), shared.flags.take());
-                        shared.counters.status_documents.fetch_add(1, Ordering::Relaxed);
+                        shared
+                            .counters
+                            .status_documents
+                            .fetch_add(1, Ordering::Relaxed);
                         // a status document is not a frame's output: no latency sample
                         publish(&out, &shared, doc, 0);
                     }
@@ -69,7 +72,7 @@ pub(super) fn spawn(
 fn epoch(cal: &mut Calibrator, f: &Features, shared: &Shared) -> Document {
     let mut flags = heapless::Vec::new();
     names(shared.flags.take(), &mut flags);
-    cal.epoch(f.index, f.t, &f.rows, &flags).0
+    cal.epoch_with_nav(f.index, f.t, &f.rows, &flags, f.nav).0
 }
 
 /// The last document again with the flags of now, or the prior's before any epoch.
@@ -88,7 +91,13 @@ fn status(cal: &Calibrator, last: Option<&Document>, bits: u32) -> Document {
         }
     };
     // sensor flags are recomputed; the estimator's own stay
-    let sensor: [&str; 5] = ["CAMERA_TIMEOUT", "GNSS_TIMEOUT", "TIME_SYNC", "FRAMES_DROPPED", "STAGE_STALLED"];
+    let sensor: [&str; 5] = [
+        "CAMERA_TIMEOUT",
+        "GNSS_TIMEOUT",
+        "TIME_SYNC",
+        "FRAMES_DROPPED",
+        "STAGE_STALLED",
+    ];
     doc.health.flags.retain(|f| !sensor.contains(&f.as_str()));
     doc.health.flags.extend(flags.iter().map(|f| f.to_string()));
     if !flags.is_empty() && doc.health.state == HealthState::Calibrated {
@@ -103,4 +112,3 @@ fn publish(out: &Lane<Published>, shared: &Shared, doc: Document, received_ns: u
         shared.flags.raise(Flag::FramesDropped)
     });
 }
-

@@ -61,7 +61,15 @@ pub(super) fn spawn(
             while let Ok(epoch) = rx.recv() {
                 let _busy = shared.beats.busy(Stage::Features);
                 // the estimator's queue holds the other row buffers: take its oldest
-                let mut buf = match rows.get().or_else(|| out.take_oldest().map(|f| f.rows)) {
+                let stolen = || {
+                    out.take_oldest().map(|f| {
+                        c.features_dropped
+                            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        shared.flags.raise(Flag::FramesDropped);
+                        f.rows
+                    })
+                };
+                let mut buf = match rows.get().or_else(stolen) {
                     Some(b) => b,
                     None => Vec::with_capacity(crate::tracks::MAX_ROWS),
                 };

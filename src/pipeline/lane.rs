@@ -2,7 +2,7 @@
 //! drop the oldest item (live: capture never waits for a lagging stage) or wait (replay
 //! from files: nothing may be lost). Dropped items go back to their pool.
 
-use crossbeam_channel::{Receiver, RecvTimeoutError, SendTimeoutError, Sender, TrySendError};
+use crossbeam_channel::{Receiver, SendTimeoutError, Sender, TrySendError};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -104,10 +104,7 @@ impl<T> Pool<T> {
     }
 
     pub fn get_timeout(&self, d: Duration) -> Option<T> {
-        match self.rx.recv_timeout(d) {
-            Ok(x) => Some(x),
-            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => None,
-        }
+        self.rx.recv_timeout(d).ok()
     }
 
     /// Returns a buffer; never blocks (the pool has room for all of its own).

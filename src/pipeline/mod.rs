@@ -300,7 +300,10 @@ impl std::fmt::Display for Summary {
             self.documents, self.status_documents, self.documents_dropped, self.stalls
         )?;
         if let (Some(p50), Some(p99)) = (self.latency_ms(0.5), self.latency_ms(0.99)) {
-            write!(f, "; frame-to-output latency p50 {p50:.1} ms, p99 {p99:.1} ms")?;
+            write!(
+                f,
+                "; frame-to-output latency p50 {p50:.1} ms, p99 {p99:.1} ms"
+            )?;
         }
         Ok(())
     }
@@ -338,13 +341,25 @@ impl Pipeline {
         let (doc_lane, doc_rx) = lane::lane(8, bp);
         let (w, h) = settings.frame_size;
         let pools = [0, 1].map(|_| lane::Pool::new((0..12).map(|_| FrameBuf::new(w, h))));
-        let row_pool = lane::Pool::new(
-            (0..5).map(|_| Vec::with_capacity(crate::tracks::MAX_ROWS)),
-        );
+        let row_pool = lane::Pool::new((0..5).map(|_| Vec::with_capacity(crate::tracks::MAX_ROWS)));
 
         let mut others = vec![
-            capture::spawn(Side::Left, inputs.left, pools[0].clone(), left_lane, &shared, &settings),
-            capture::spawn(Side::Right, inputs.right, pools[1].clone(), right_lane, &shared, &settings),
+            capture::spawn(
+                Side::Left,
+                inputs.left,
+                pools[0].clone(),
+                left_lane,
+                &shared,
+                &settings,
+            ),
+            capture::spawn(
+                Side::Right,
+                inputs.right,
+                pools[1].clone(),
+                right_lane,
+                &shared,
+                &settings,
+            ),
         ];
         let (feed, serial) = gnss::spawn(inputs.gnss, &shared, &mut others);
         let sync = synchroniser::spawn(

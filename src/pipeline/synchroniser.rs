@@ -14,8 +14,8 @@ use crate::capture::FrameBuf;
 use crate::capture::synthetic::monotonic_ns;
 use crate::dataset::GpsIns;
 use crate::sync::{
-    Assembler, ClockConfig, ClockCounters, ClockModel, MarkCounters, MarkMatch, Marks,
-    NavGap, NavWindow, Pairer, Side, StampCheck, Timeline, Update,
+    Assembler, ClockConfig, ClockCounters, ClockModel, MarkCounters, MarkMatch, Marks, NavGap,
+    NavWindow, Pairer, Side, StampCheck, Timeline, Update,
 };
 use crossbeam_channel::{Receiver, Sender, never, select};
 use heapless::Deque;
@@ -47,7 +47,7 @@ pub(super) fn spawn(
 
 /// Where the GPS/INS solutions come from.
 enum Nav {
-    Live(NavWindow),
+    Live(Box<NavWindow>),
     Recorded { nav: Vec<GpsIns>, max_gap_s: f64 },
 }
 
@@ -58,7 +58,9 @@ impl Nav {
             Nav::Recorded { nav, max_gap_s } => {
                 let i = nav.partition_point(|g| g.t < t);
                 if i == nav.len() {
-                    return Err(NavGap::Gap { gap_s: f64::INFINITY });
+                    return Err(NavGap::Gap {
+                        gap_s: f64::INFINITY,
+                    });
                 }
                 if i == 0 && nav[0].t > t {
                     return Err(NavGap::TooOld);
@@ -107,7 +109,7 @@ impl Sync {
                 nav,
                 max_gap_s: settings.max_gnss_gap_s,
             },
-            None => Nav::Live(NavWindow::new(settings.max_gnss_gap_s)),
+            None => Nav::Live(Box::new(NavWindow::new(settings.max_gnss_gap_s))),
         };
         Sync {
             clock: ClockModel::new(ClockConfig::default()),
@@ -139,8 +141,16 @@ impl Sync {
             // Replaying, a side that is ahead waits in its queue: no frame is lost to it.
             let blocking = self.settings.backpressure == super::Backpressure::Block;
             let full = |s: Side| blocking && self.pairer.waiting(s) >= crate::sync::pair::DEPTH - 1;
-            let l = if full(Side::Left) && open[1] { never() } else { left.clone() };
-            let r = if full(Side::Right) && open[0] { never() } else { right.clone() };
+            let l = if full(Side::Left) && open[1] {
+                never()
+            } else {
+                left.clone()
+            };
+            let r = if full(Side::Right) && open[0] {
+                never()
+            } else {
+                right.clone()
+            };
             select! {
                 recv(l) -> m => match m {
                     Ok(f) => self.frame(f),
@@ -178,8 +188,13 @@ impl Sync {
         let shared = self.shared.clone();
         let _busy = shared.beats.busy(super::watchdog::Stage::Sync);
         let i = f.side.index();
-        if self.settings.time == TimeSource::Gnss && self.stamps[i].check(f.meta.sequence, f.meta.t_mono_ns) {
-            self.shared.counters.time_steps.fetch_add(1, Ordering::Relaxed);
+        if self.settings.time == TimeSource::Gnss
+            && self.stamps[i].check(f.meta.sequence, f.meta.t_mono_ns)
+        {
+            self.shared
+                .counters
+                .time_steps
+                .fetch_add(1, Ordering::Relaxed);
             self.shared.flags.raise(Flag::TimeSync);
             eprintln!(
                 "srecal: camera {}: its time stamps stepped (TIME_SYNC)",
@@ -217,7 +232,10 @@ impl Sync {
     fn record(&mut self, s: &Stamped) {
         let r = &s.record;
         let Some(gps) = self.timeline.gps_time(r) else {
-            self.shared.counters.unplaced_records.fetch_add(1, Ordering::Relaxed);
+            self.shared
+                .counters
+                .unplaced_records
+                .fetch_add(1, Ordering::Relaxed);
             return;
         };
         if r.mark == Some(self.settings.mark_input) && r.source.ends_with("TIMEA") {
@@ -225,12 +243,18 @@ impl Sync {
             return;
         }
         if r.mark.is_none() && self.clock.update(s.host_ns, gps) == Update::Jump {
-            self.shared.counters.time_steps.fetch_add(1, Ordering::Relaxed);
+            self.shared
+                .counters
+                .time_steps
+                .fetch_add(1, Ordering::Relaxed);
             self.shared.flags.raise(Flag::TimeSync);
             eprintln!("srecal: GPS/INS time jumped against the host clock (TIME_SYNC)");
         }
         if let Some(g) = self.assembler.push(r, gps) {
-            self.shared.counters.solutions.fetch_add(1, Ordering::Relaxed);
+            self.shared
+                .counters
+                .solutions
+                .fetch_add(1, Ordering::Relaxed);
             if let Nav::Live(w) = &mut self.nav {
                 w.push(g);
             }
@@ -283,7 +307,12 @@ impl Sync {
     }
 
     /// Exposure time of a frame on the GPS/INS clock; None: wait for it.
-    fn exposure_time(&mut self, sequence: u32, host_ns: u64, patient: bool) -> Option<(f64, TimeFrom)> {
+    fn exposure_time(
+        &mut self,
+        sequence: u32,
+        host_ns: u64,
+        patient: bool,
+    ) -> Option<(f64, TimeFrom)> {
         if self.settings.time == TimeSource::Recorded {
             return Some((host_ns as f64 * 1e-9, TimeFrom::Recorded));
         }
@@ -325,10 +354,11 @@ impl Sync {
             right: p.right,
         };
         let pools = &self.pools;
-        self.out.send(epoch, &c.epochs_dropped, &self.shared.stop, |old| {
-            flags.raise(Flag::FramesDropped);
-            pools[0].put(old.left.buf);
-            pools[1].put(old.right.buf);
-        });
+        self.out
+            .send(epoch, &c.epochs_dropped, &self.shared.stop, |old| {
+                flags.raise(Flag::FramesDropped);
+                pools[0].put(old.left.buf);
+                pools[1].put(old.right.buf);
+            });
     }
 }

@@ -16,7 +16,12 @@ pub enum Stage {
     Output,
 }
 
-const STAGES: [Stage; 4] = [Stage::Sync, Stage::Features, Stage::Estimator, Stage::Output];
+const STAGES: [Stage; 4] = [
+    Stage::Sync,
+    Stage::Features,
+    Stage::Estimator,
+    Stage::Output,
+];
 
 impl Stage {
     fn name(self) -> &'static str {

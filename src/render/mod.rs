@@ -52,7 +52,6 @@ use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use raster::View;
 use scene::{Caster, Scene};
-use std::io::Write;
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -335,12 +334,11 @@ impl Renderer {
     }
 }
 
-/// Binary 8-bit PGM (P5), written to a temporary name and renamed.
+/// A P5 file, written to a temporary name and renamed (a reader never sees half a frame).
 fn write_pgm(path: &Path, img: &FrameBuf) -> std::io::Result<()> {
+    let mut bytes = Vec::with_capacity(img.data.len() + 32);
+    crate::capture::pgm::encode(img, &mut bytes);
     let tmp = path.with_extension("pgm.tmp");
-    let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
-    write!(f, "P5\n{} {}\n255\n", img.width, img.height)?;
-    f.write_all(&img.data)?;
-    f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+    std::fs::write(&tmp, &bytes)?;
     std::fs::rename(&tmp, path)
 }

@@ -226,9 +226,7 @@ impl ClockModel {
                 let scale = self.residual_scale();
                 let off = self.offset;
                 let rate = self.rate;
-                let keep = |i: usize| {
-                    self.gps[i] - (off + rate * self.host[i]) >= -5.0 * scale
-                };
+                let keep = |i: usize| self.gps[i] - (off + rate * self.host[i]) >= -5.0 * scale;
                 if let Some(r) = self.slope(keep) {
                     self.rate = r;
                 }
@@ -255,7 +253,9 @@ impl ClockModel {
             shg += dh * (self.gps[i] - mg);
         }
         // under a second of span the drift is not observable: keep the previous rate
-        (shh > 0.25 * n).then(|| shg / shh).filter(|r| (r - 1.0).abs() < 1e-3)
+        (shh > 0.25 * n)
+            .then(|| shg / shh)
+            .filter(|r| (r - 1.0).abs() < 1e-3)
     }
 
     /// Largest `gps − rate·host` over the window: the least-delayed sample.

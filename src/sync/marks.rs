@@ -67,7 +67,10 @@ impl Marks {
 
     /// A mark at GPS time `t` (s).
     pub fn push(&mut self, t: f64) {
-        let last = self.count.checked_sub(1).map(|n| self.ring[(n % RING as u64) as usize]);
+        let last = self
+            .count
+            .checked_sub(1)
+            .map(|n| self.ring[(n % RING as u64) as usize]);
         if !t.is_finite() || last.is_some_and(|l| t <= l) {
             self.counters.invalid += 1;
             return;
@@ -116,7 +119,11 @@ impl Marks {
     /// The mark nearest the prediction, within the tolerance: (re)locks.
     fn search(&mut self, sequence: u32, predicted: Option<f64>) -> MarkMatch {
         let Some(p) = predicted else {
-            return if self.active() { MarkMatch::Pending } else { MarkMatch::Missing };
+            return if self.active() {
+                MarkMatch::Pending
+            } else {
+                MarkMatch::Missing
+            };
         };
         let oldest = self.count.saturating_sub(RING as u64) as i64;
         let best = (oldest..self.count as i64)

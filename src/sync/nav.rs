@@ -191,7 +191,11 @@ impl NavWindow {
 
 fn lerp(a: &GpsIns, b: &GpsIns, t: f64) -> GpsIns {
     let h = b.t - a.t;
-    let u = if h > 0.0 { ((t - a.t) / h).clamp(0.0, 1.0) } else { 1.0 };
+    let u = if h > 0.0 {
+        ((t - a.t) / h).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
     let mix = |x: f64, y: f64| x + u * (y - x);
     let angle = |x: f64, y: f64| {
         let d = (y - x + 180.0).rem_euclid(360.0) - 180.0;

@@ -72,7 +72,11 @@ impl<T> Pairer<T> {
             .map(|(i, _)| i);
         // Everything on the other side older than the partner (or than this frame, by
         // more than the tolerance) can no longer pair: frames come in time order.
-        let other_side = if side == Side::Left { Side::Right } else { Side::Left };
+        let other_side = if side == Side::Left {
+            Side::Right
+        } else {
+            Side::Left
+        };
         let cut = best.unwrap_or_else(|| {
             self.waiting[other]
                 .iter()

@@ -352,8 +352,10 @@ impl Filter {
 /// `b ⊟ a` in the state order of the step-2 parameters (bore-sight in the camera frame).
 pub fn param_difference(b: &SystemCalibration, a: &SystemCalibration) -> ParamVec {
     let mut d = ParamVec::zeros();
-    d.fixed_rows_mut::<3>(0).copy_from(&(b.lever_arm - a.lever_arm));
-    d.fixed_rows_mut::<3>(3).copy_from(&log(&(a.rot_cb.transpose() * b.rot_cb)));
+    d.fixed_rows_mut::<3>(0)
+        .copy_from(&(b.lever_arm - a.lever_arm));
+    d.fixed_rows_mut::<3>(3)
+        .copy_from(&log(&(a.rot_cb.transpose() * b.rot_cb)));
     d[6] = (b.scale / a.scale).ln();
     d
 }

@@ -166,6 +166,19 @@ impl GpsInsTrack {
             lon: first.lon_deg,
             h: first.h_m,
         };
+        Self::in_frame(records, cfg, tangent)
+    }
+
+    /// A track in a given n (a live run builds short tracks as records arrive, all in the
+    /// frame of its first one).
+    pub fn in_frame(
+        records: &[GpsIns],
+        cfg: TrackConfig,
+        tangent: Tangent,
+    ) -> Result<Self, TrackError> {
+        if records.is_empty() {
+            return Err(TrackError::Empty);
+        }
         let mut nodes = Vec::with_capacity(records.len());
         for (index, r) in records.iter().enumerate() {
             let vals = [

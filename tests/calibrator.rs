@@ -1,0 +1,74 @@
+//! The calibrator with a live step 2 (the GPS/INS solution handed over with each epoch,
+//! as the daemon's synchroniser does) against the same run with the recorded track.
+
+use srecal::calibrator::{Calibrator, DriftConfig};
+use srecal::dataset::GpsIns;
+use srecal::estimator::Mode;
+use srecal::offline::{PriorSigmas, config, nominal_calibration, system_inputs};
+use srecal::sim::{SimOptions, simulate_with_truth};
+use srecal::system::SystemConfig;
+
+/// Linear interpolation of the recorded solution to `t` (the heading unwrapped).
+fn at(records: &[GpsIns], t: f64) -> Option<GpsIns> {
+    let i = records.partition_point(|g| g.t <= t);
+    let (a, b) = (records.get(i.checked_sub(1)?)?, records.get(i)?);
+    let u = (t - a.t) / (b.t - a.t);
+    let lerp = |x: f64, y: f64| x + u * (y - x);
+    let dh = (b.heading_deg - a.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+    Some(GpsIns {
+        t,
+        lat_deg: lerp(a.lat_deg, b.lat_deg),
+        lon_deg: lerp(a.lon_deg, b.lon_deg),
+        h_m: lerp(a.h_m, b.h_m),
+        roll_deg: lerp(a.roll_deg, b.roll_deg),
+        pitch_deg: lerp(a.pitch_deg, b.pitch_deg),
+        heading_deg: a.heading_deg + u * dh,
+        sd: a.sd,
+    })
+}
+
+#[test]
+fn live_step_2_matches_the_recorded_track() {
+    let o = SimOptions {
+        epochs: 300,
+        points_per_epoch: 250,
+        ..SimOptions::paper(2)
+    };
+    let (ds, truth) = simulate_with_truth(&o);
+    let cfg = config(&ds, Mode::Full, &PriorSigmas::default());
+    let mut recorded = Calibrator::new(
+        nominal_calibration(&ds),
+        cfg.clone(),
+        system_inputs(&ds),
+        DriftConfig::default(),
+    );
+    let mut live = Calibrator::new(nominal_calibration(&ds), cfg, None, DriftConfig::default())
+        .with_live_step2(SystemConfig::default());
+    let (mut a, mut b) = (None, None);
+    for e in &ds.epochs {
+        let rows = ds.rows_of(e.index);
+        a = Some(recorded.epoch(e.index, e.t, rows, &[]).0);
+        let nav = at(&ds.gpsins, e.t);
+        b = Some(live.epoch_with_nav(e.index, e.t, rows, &[], nav).0);
+    }
+    let (a, b) = (
+        a.unwrap().system.unwrap(),
+        b.unwrap().system.expect("live step 2 runs"),
+    );
+    let la = truth.system.lever_arm;
+    for i in 0..2 {
+        // horizontal lever arm: both near the truth, and near each other
+        let (ea, eb) = (a.lever_arm_m[i] - la[i], b.lever_arm_m[i] - la[i]);
+        assert!(
+            eb.abs() < 3.0 * b.sigma.lever_arm_m[i] + 0.005,
+            "axis {i}: {eb}"
+        );
+        assert!((ea - eb).abs() < 0.01, "axis {i}: recorded {ea}, live {eb}");
+    }
+    assert!(
+        (a.scale - b.scale).abs() < 2e-3,
+        "{} vs {}",
+        a.scale,
+        b.scale
+    );
+}

@@ -1,0 +1,191 @@
+//! The front end on the rendered paper replica (src/render.rs: the simulated street
+//! through the TRUE cameras), measured against the renderer's truth, then fed to the
+//! estimator:
+//!
+//!     cargo run --release --example frontend_sim -- [epochs=20]
+//!
+//! A row is an outlier when any of its four pixels lies more than 2 px from where the
+//! surface point seen at its previous left pixel projects (through the true pose and
+//! model, occlusion included) into that view, or when the point is not visible there.
+//! Measured with the true calibration and motion (the front end's own error), with and
+//! without the motion gate, and end to end: the estimator's running calibration guiding
+//! the front end from the nominal start, with the map error at the end.
+
+use srecal::calib::StereoCalibration;
+use srecal::dataset::Row;
+use srecal::estimator::{Estimator, Mode};
+use srecal::frontend::{Config, FrontEnd, Geometry, RelativeMotion};
+use srecal::metrics::map_error;
+use srecal::offline::{PriorSigmas, config, nominal_calibration};
+use srecal::render::{RenderOptions, Renderer, Side};
+use srecal::sim::{SimOptions, simulate_with_truth};
+
+fn outlier(r: &Renderer, row: &Row) -> bool {
+    let k = row.epoch;
+    let Some(x) = r.surface_point(k - 1, Side::Left, [row.prev[0], row.prev[1]]) else {
+        return true;
+    };
+    let views = [
+        (k - 1, Side::Right, [row.prev[2], row.prev[3]]),
+        (k, Side::Left, [row.cur[0], row.cur[1]]),
+        (k, Side::Right, [row.cur[2], row.cur[3]]),
+    ];
+    views.iter().any(|(e, s, px)| match r.project(*e, *s, &x) {
+        Some(p) => ((p[0] - px[0]).powi(2) + (p[1] - px[1]).powi(2)).sqrt() > 2.0,
+        None => true,
+    })
+}
+
+/// Why a row is an outlier: 0 no surface point, 1 + view (hidden / outside), 4 + view
+/// (> 2 px), views 0 = right k−1, 1 = left k, 2 = right k.
+fn reason(r: &Renderer, row: &Row) -> Option<usize> {
+    let k = row.epoch;
+    let Some(x) = r.surface_point(k - 1, Side::Left, [row.prev[0], row.prev[1]]) else {
+        return Some(0);
+    };
+    let views = [
+        (k - 1, Side::Right, [row.prev[2], row.prev[3]]),
+        (k, Side::Left, [row.cur[0], row.cur[1]]),
+        (k, Side::Right, [row.cur[2], row.cur[3]]),
+    ];
+    for (i, (e, s, px)) in views.iter().enumerate() {
+        match r.project(*e, *s, &x) {
+            Some(p) if ((p[0] - px[0]).powi(2) + (p[1] - px[1]).powi(2)).sqrt() > 2.0 => {
+                return Some(4 + i);
+            }
+            None => return Some(1 + i),
+            _ => {}
+        }
+    }
+    None
+}
+
+fn main() {
+    let epochs: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(20);
+    let (ds, truth) = simulate_with_truth(&SimOptions {
+        epochs,
+        ..SimOptions::paper(1)
+    });
+    let t0 = std::time::Instant::now();
+    let r = Renderer::new(&truth, RenderOptions::default());
+    let frames: Vec<_> = (0..epochs as u32)
+        .map(|k| {
+            (
+                r.render(k, Side::Left).unwrap(),
+                r.render(k, Side::Right).unwrap(),
+            )
+        })
+        .collect();
+    eprintln!(
+        "rendered {epochs} epochs in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let poses = truth.camera_poses();
+    let (w, h) = r.size();
+
+    println!("| run | rows / epoch | outliers | outlier rate |");
+    println!("|---|---:|---:|---:|");
+    let tight = |gate_px, max_mean_sad, uniqueness| Config {
+        gate_px,
+        limits: srecal::frontend::stereo::MatchLimits {
+            max_mean_sad,
+            uniqueness,
+        },
+        ..Config::default()
+    };
+    let runs = [
+        (
+            "true calibration, defaults (gate 2 px, SAD ≤ 20, uniqueness 0.8)",
+            Config::default(),
+        ),
+        (
+            "true calibration, no gate",
+            Config {
+                gate_px: f64::INFINITY,
+                ..Config::default()
+            },
+        ),
+        (
+            "true calibration, previous defaults (gate 3 px, SAD ≤ 24, uniqueness 0.9)",
+            tight(3.0, 24.0, 0.9),
+        ),
+        (
+            "true calibration, gate 1.5 px, SAD ≤ 16, uniqueness 0.8",
+            tight(1.5, 16.0, 0.8),
+        ),
+    ];
+    for (name, cfg) in runs {
+        let mut fe = FrontEnd::new(w, h, cfg);
+        let (mut rows, mut bad) = (0, 0);
+        let mut why = [0usize; 7];
+        for (k, (l, rt)) in frames.iter().enumerate() {
+            let m = (k > 0).then(|| RelativeMotion::from_poses(&poses[k - 1], &poses[k]));
+            let geo = Geometry {
+                calib: truth.stereo_at(k as u32),
+                epipolar_sigma_px: 0.3,
+                motion: m.as_ref(),
+            };
+            fe.process(k as u32, l, rt, &geo).unwrap();
+            rows += fe.rows().len();
+            bad += fe.rows().iter().filter(|row| outlier(&r, row)).count();
+            for row in fe.rows() {
+                if let Some(i) = reason(&r, row) {
+                    why[i] += 1;
+                }
+            }
+        }
+        eprintln!("{name}: by reason {why:?}");
+        println!(
+            "| {name} | {:.0} | {bad} | {:.2} % |",
+            rows as f64 / (epochs - 1) as f64,
+            100.0 * bad as f64 / rows.max(1) as f64
+        );
+    }
+
+    // end to end: front end → estimator, the estimate guiding the matching
+    let mut est = Estimator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Paper, &PriorSigmas::default()),
+    );
+    let mut fe = FrontEnd::new(w, h, Config::default());
+    let (mut rows, mut bad) = (0, 0);
+    for (k, (l, rt)) in frames.iter().enumerate() {
+        let m = (k > 0).then(|| RelativeMotion::from_poses(&poses[k - 1], &poses[k]));
+        let cal: StereoCalibration = est.calibration().clone();
+        // vertical epipolar uncertainty: wide while the estimate is young
+        let sigma = if k < 5 { 3.0 } else { 1.0 };
+        let geo = Geometry {
+            calib: &cal,
+            epipolar_sigma_px: sigma,
+            motion: m.as_ref(),
+        };
+        fe.process(k as u32, l, rt, &geo).unwrap();
+        rows += fe.rows().len();
+        bad += fe.rows().iter().filter(|row| outlier(&r, row)).count();
+        est.process(k as u32, fe.rows());
+    }
+    println!(
+        "| end to end (estimator's calibration) | {:.0} | {bad} | {:.2} % |",
+        rows as f64 / (epochs - 1) as f64,
+        100.0 * bad as f64 / rows.max(1) as f64
+    );
+    let (tl, tr) = (&truth.stereo.left, &truth.stereo.right);
+    let c = est.calibration();
+    println!();
+    println!("| after {epochs} epochs | left map error px | right map error px |");
+    println!("|---|---:|---:|");
+    println!(
+        "| estimator fed by the front end | {:.2} | {:.2} |",
+        map_error(&c.left, tl, w, h),
+        map_error(&c.right, tr, w, h)
+    );
+    let n = nominal_calibration(&ds);
+    println!(
+        "| nominal start | {:.2} | {:.2} |",
+        map_error(&n.left, tl, w, h),
+        map_error(&n.right, tr, w, h)
+    );
+}
