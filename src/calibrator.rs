@@ -12,7 +12,7 @@ use crate::drift::{Group, GroupStat, JumpTest, ScoreTest};
 use crate::estimator::{Config, EpochReport, Estimator};
 use crate::geodesy::Tangent;
 use crate::health::{DriftNews, HealthLimits, HealthMachine, assess};
-use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, RIGHT};
+use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, RIGHT, WINDOW};
 use crate::report::{document, sigma_summary};
 use crate::so3;
 use crate::state::calib_difference;
@@ -109,6 +109,9 @@ pub struct Calibrator {
     /// Recent documents: "before" of a drift is the one at the start of the window.
     history: Deque<Document, 17>,
     drift_doc: Option<DriftDoc>,
+    /// Step 1 re-opened a group: the poses it finishes with until this epoch carry the
+    /// re-convergence, which step 2's jump test must not read as a knock.
+    step2_quiet_until: u32,
     /// The last epoch's per-group statistics (step 1's three, then step 2's).
     pub stats: [GroupStat; 4],
 }
@@ -153,6 +156,7 @@ impl Calibrator {
             times: Deque::new(),
             history: Deque::new(),
             drift_doc: None,
+            step2_quiet_until: 0,
             stats: [GroupStat::default(); 4],
         }
     }
@@ -301,6 +305,7 @@ impl Calibrator {
         if !detected.is_empty() {
             rep.stats = self.est.redo_reopened(rows, &sigma);
             self.drift.reset();
+            self.step2_quiet_until = rep.stats.epoch + WINDOW as u32 + 2;
         }
     }
 
@@ -341,10 +346,15 @@ impl Calibrator {
         let Some(pair) = pair else {
             return;
         };
-        let jumped = s2.estimator.param_state().is_some_and(|(c, _)| {
-            let (e, sigma) = rotation_residual(&pair, &c.rot_cb);
-            s2.jump.observe(e, sigma)
-        });
+        let quiet = fp.epoch < self.step2_quiet_until;
+        if quiet {
+            s2.jump.reset();
+        }
+        let jumped = !quiet
+            && s2.estimator.param_state().is_some_and(|(c, _)| {
+                let (e, sigma) = rotation_residual(&pair, &c.rot_cb);
+                s2.jump.observe(e, sigma)
+            });
         s2.estimator.push(&pair);
         if jumped {
             self.reopen_boresight(detected);

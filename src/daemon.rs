@@ -226,6 +226,27 @@ pub fn replay(path: &Path, realtime: bool, progress: bool, sink: Box<dyn Sink>) 
     Ok(summary)
 }
 
+/// `…_sync` drives one or two levels below `path`.
+fn kitti_drives(path: &Path) -> Vec<PathBuf> {
+    let children = |p: &Path| -> Vec<PathBuf> {
+        std::fs::read_dir(p)
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p.is_dir())
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let is_drive =
+        |p: &PathBuf| p.to_string_lossy().ends_with("_sync") && p.join("image_00").is_dir();
+    let mut out: Vec<PathBuf> = children(path).into_iter().filter(is_drive).collect();
+    for c in children(path) {
+        out.extend(children(&c).into_iter().filter(is_drive));
+    }
+    out
+}
+
 fn draw_progress(done: u64, total: u64) {
     let width = 40;
     let filled = (done.min(total) * width / total.max(1)) as usize;
@@ -247,6 +268,11 @@ fn open_recording(path: &Path, realtime: bool) -> Result<Recording> {
         if mav0.join("cam0").is_dir() {
             return euroc(&mav0, realtime);
         }
+    }
+    // a KITTI download keeps its drives under a date folder: accept either level when
+    // there is exactly one drive
+    if let [drive] = kitti_drives(path).as_slice() {
+        return kitti(drive, realtime);
     }
     Err(format!(
         "{}: not a recording srecal knows: expected a srecal dataset (dataset.toml), a KITTI raw drive \
