@@ -97,6 +97,17 @@ struct Step2 {
     jump: JumpTest,
 }
 
+impl Step2 {
+    fn new(nav: Navigation, cfg: SystemConfig, drift: &DriftConfig) -> Self {
+        Step2 {
+            nav,
+            estimator: SystemEstimator::new(cfg),
+            drift: ScoreTest::new(SYSTEM_GROUPS, drift.window, 2 * drift.window, drift.alpha),
+            jump: JumpTest::new(drift.alpha),
+        }
+    }
+}
+
 pub struct Calibrator {
     est: Estimator<RadialCamera>,
     step2: Option<Step2>,
@@ -133,17 +144,7 @@ impl Calibrator {
     ) -> Self {
         Calibrator {
             est,
-            step2: system.map(|(track, cfg)| Step2 {
-                nav: Navigation::Track(track),
-                estimator: SystemEstimator::new(cfg),
-                drift: ScoreTest::new(
-                    SYSTEM_GROUPS,
-                    drift_cfg.window,
-                    2 * drift_cfg.window,
-                    drift_cfg.alpha,
-                ),
-                jump: JumpTest::new(drift_cfg.alpha),
-            }),
+            step2: system.map(|(track, cfg)| Step2::new(Navigation::Track(track), cfg, &drift_cfg)),
             drift: ScoreTest::new(
                 STEREO_GROUPS,
                 drift_cfg.window,
@@ -173,20 +174,11 @@ impl Calibrator {
     /// Step 2 on a live GPS/INS solution that comes with each epoch
     /// ([`epoch_with_nav`](Self::epoch_with_nav)) instead of a recorded track.
     pub fn with_live_step2(mut self, cfg: SystemConfig) -> Self {
-        self.step2 = Some(Step2 {
-            nav: Navigation::Live {
-                cfg: TrackConfig::default(),
-                tangent: None,
-            },
-            estimator: SystemEstimator::new(cfg),
-            drift: ScoreTest::new(
-                SYSTEM_GROUPS,
-                self.drift_cfg.window,
-                2 * self.drift_cfg.window,
-                self.drift_cfg.alpha,
-            ),
-            jump: JumpTest::new(self.drift_cfg.alpha),
-        });
+        let nav = Navigation::Live {
+            cfg: TrackConfig::default(),
+            tangent: None,
+        };
+        self.step2 = Some(Step2::new(nav, cfg, &self.drift_cfg));
         self
     }
 

@@ -140,15 +140,6 @@ impl<const N: usize, const G: usize> ScoreTest<N, G> {
     }
 }
 
-/// The group that explains an epoch's alarms best: the largest window sum relative to
-/// its threshold (groups are correlated, so one change often alarms several).
-pub fn culprit<const G: usize>(stats: &[GroupStat; G]) -> Option<usize> {
-    (0..G).filter(|&k| stats[k].alarm).max_by(|&a, &b| {
-        let r = |k: usize| stats[k].sum / stats[k].threshold;
-        r(a).total_cmp(&r(b))
-    })
-}
-
 /// T_g and its rank: the pseudo-inverse keeps the directions the epoch informed (an
 /// eigenvalue above 1e-9 of the largest), so an epoch that says nothing about a group
 /// gives T = 0 with 0 degrees of freedom rather than noise divided by zero.
@@ -382,6 +373,34 @@ mod tests {
         let first = (100..200).find(|&k| stats[k][1].alarm).unwrap();
         assert!(first <= 104, "{first}");
         assert!(stats[..100].iter().all(|s| !s[0].alarm && !s[1].alarm));
+    }
+
+    #[test]
+    fn a_persistent_jump_alarms_and_a_bad_pose_does_not() {
+        let mut rng = StdRng::seed_from_u64(9);
+        let sigma = [1e-4; 3];
+        let mut noise = || -> [f64; 3] {
+            core::array::from_fn(|_| {
+                let g: f64 = StandardNormal.sample(&mut rng);
+                1e-4 * g
+            })
+        };
+        let mut test = JumpTest::new(1e-9);
+        for _ in 0..200 {
+            assert!(!test.observe(noise(), sigma));
+        }
+        // one bad pose: a jump and its opposite
+        let n = noise();
+        assert!(!test.observe([n[0] + 0.003, n[1], n[2]], sigma));
+        let n = noise();
+        assert!(!test.observe([n[0] - 0.003, n[1], n[2]], sigma));
+        for _ in 0..10 {
+            assert!(!test.observe(noise(), sigma));
+        }
+        // a knock: one jump, then quiet increments
+        let n = noise();
+        assert!(!test.observe([n[0], n[1] + 0.0035, n[2]], sigma));
+        assert!(test.observe(noise(), sigma));
     }
 
     #[test]
