@@ -154,7 +154,14 @@ pub fn run(cfg: &Config) -> Result<Summary> {
             left,
             right,
             gnss: GnssInput::Serial(cfg.gnss.serial_config()),
-            features: Box::new(NoFeatures),
+            // no external rows live: the image front end on the paired frames
+            features: Box::new(crate::imaging::FrontEndFeatures::new(
+                calibrator.estimator().calibration().clone(),
+                cfg.system
+                    .nominal()
+                    .as_ref()
+                    .and_then(crate::imaging::nominal_system),
+            )),
             calibrator,
             sink: Box::new(sink),
             persistence: Some(session),

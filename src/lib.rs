@@ -18,6 +18,7 @@ pub mod frontend;
 pub mod geodesy;
 pub mod gnss;
 pub mod health;
+pub mod imaging;
 pub mod layout;
 pub mod metrics;
 pub mod motion;

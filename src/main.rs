@@ -54,6 +54,12 @@ enum Command {
         /// Log every epoch's measurement counts, rejections and χ² to stderr
         #[arg(short, long)]
         verbose: bool,
+        /// Calibrate from rendered stereo images through the image front end instead of the simulated correspondences (≈0.45 s CPU per stereo pair to render)
+        #[arg(long)]
+        images: bool,
+        /// Epochs of the --images run (default 40, not the paper's 92: rendering dominates)
+        #[arg(long, requires = "images")]
+        epochs: Option<usize>,
     },
     /// Write a simulated dataset folder (conventions.md layout) with truth.json
     Simulate {
@@ -208,7 +214,19 @@ fn run(cli: Cli) -> Result<()> {
             mode,
             init,
             verbose,
+            images,
+            epochs,
         } => {
+            if images {
+                let mode = match mode {
+                    ModeArg::Full => Mode::Full,
+                    ModeArg::Paper => Mode::Paper,
+                };
+                let truth_start = matches!(init, InitArg::Truth);
+                let n = epochs.unwrap_or(40);
+                let d = srecal::imaging::demo(seed, n, mode, truth_start, verbose)?;
+                return emit(&d.summary());
+            }
             let ds = simulate(&SimOptions::paper(seed));
             eprintln!(
                 "simulated the paper preset: seed {seed}, {} epochs, {} correspondences",

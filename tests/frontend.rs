@@ -332,6 +332,75 @@ fn left_right_check_rejects_occluded_points() {
     );
 }
 
+/// A patch that straddles a depth discontinuity: a foreground (disparity 40 px) left of
+/// left-image column 340 and a background (disparity 20 px) right of it, on per-pixel
+/// random texture. Its centre matches (the foreground dominates), but the patches 5 px
+/// to either side move by different disparities: the check turns it away, and keeps a
+/// corner inside either surface.
+#[test]
+fn discontinuity_check_rejects_patches_straddling_a_depth_edge() {
+    use srecal::frontend::image::Padded;
+    use srecal::frontend::stereo::neighbours_consistent;
+    let (w, h) = (640usize, 200usize);
+    let tex = |x: usize, y: usize| {
+        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        z ^= z >> 29;
+        z = z.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z ^= z >> 32;
+        (z & 0xff) as u8
+    };
+    let mut lf = FrameBuf::new(w as u32, h as u32);
+    let mut rf = FrameBuf::new(w as u32, h as u32);
+    for y in 0..h {
+        for x in 0..w {
+            lf.data[y * w + x] = tex(x, y);
+            // right pixel x sees left column x + disparity
+            let src = if x < 300 { x + 40 } else { x + 20 };
+            rf.data[y * w + x] = if src < w { tex(src, y) } else { 0 };
+        }
+    }
+    let (mut l, mut r) = (Padded::new(w, h), Padded::new(w, h));
+    l.load(&lf);
+    r.load(&rf);
+    let mut tpl = [0u8; 121];
+    // inside the foreground and the background: consistent
+    assert!(neighbours_consistent(
+        &l,
+        &r,
+        (200, 100),
+        (160, 100),
+        5,
+        1,
+        30.0 * 121.0,
+        0,
+        &mut tpl
+    ));
+    assert!(neighbours_consistent(
+        &l,
+        &r,
+        (450, 100),
+        (430, 100),
+        5,
+        1,
+        30.0 * 121.0,
+        0,
+        &mut tpl
+    ));
+    // on the edge, matched at the foreground disparity: its right neighbour is background
+    assert!(!neighbours_consistent(
+        &l,
+        &r,
+        (338, 100),
+        (298, 100),
+        5,
+        1,
+        30.0 * 121.0,
+        0,
+        &mut tpl
+    ));
+}
+
 // ---------------------------------------------------------------- temporal
 
 /// Three epochs of the rig moving towards the plane while turning: left-camera poses.

@@ -104,7 +104,15 @@ fn main() {
     // 1 → 2 and 2 → 1 are the same motion forwards and backwards
     let fwd = RelativeMotion::from_poses(&poses[1], &poses[2]);
     let back = RelativeMotion::from_poses(&poses[2], &poses[1]);
-    let mut fe = FrontEnd::new(W, H, Config::default());
+    // FE_BENCH_CFG=edge/temporal_edge/per_cell overrides the defaults (measurements)
+    let mut cfg = Config::default();
+    if let Ok(v) = std::env::var("FE_BENCH_CFG") {
+        let p: Vec<i32> = v.split('/').map(|x| x.parse().unwrap()).collect();
+        cfg.edge_offset_px = p[0];
+        cfg.temporal_edge_offset_px = p[1];
+        cfg.harris.per_cell = p[2] as usize;
+    }
+    let mut fe = FrontEnd::new(W, H, cfg);
     let geo = |m| Geometry {
         calib: &cal,
         epipolar_sigma_px: 0.3,

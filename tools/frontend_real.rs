@@ -142,9 +142,21 @@ fn main() -> Result<(), String> {
         baseline: Vector3::new(c.baseline_m, 0.0, 0.0),
         rot_rl: Matrix3::identity(),
     };
+    // FE_PREVIOUS=1: the defaults before the discontinuity check (for comparison)
+    let base = if std::env::var("FE_PREVIOUS").is_ok() {
+        Config {
+            edge_offset_px: 0,
+            temporal_edge_offset_px: 0,
+            harris: srecal::frontend::harris::HarrisConfig::default(),
+            min_distance_px: 8.0,
+            ..Config::default()
+        }
+    } else {
+        Config::default()
+    };
     let cfg = Config {
         min_depth: 5.0,
-        ..Config::default()
+        ..base
     };
     let s = run(&drive.frames, &cal, cfg, 0.3, |l, r| r[1] - l[1])?;
     print("KITTI 0001 (rectified)", "v_R − v_L", &s);
@@ -157,7 +169,7 @@ fn main() -> Result<(), String> {
     let b = set.baseline_m();
     let cfg = Config {
         min_depth: 0.8,
-        ..Config::default()
+        ..base
     };
     let s = run(&set.frames, &cal, cfg, 1.0, |l, r| {
         epipolar_residual_px(&r0, &r1, &rot, &b, l, r)

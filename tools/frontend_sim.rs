@@ -88,18 +88,35 @@ fn main() {
 
     println!("| run | rows / epoch | outliers | outlier rate |");
     println!("|---|---:|---:|---:|");
-    let tight = |gate_px, max_mean_sad, uniqueness| Config {
-        gate_px,
-        limits: srecal::frontend::stereo::MatchLimits {
-            max_mean_sad,
-            uniqueness,
-        },
-        ..Config::default()
-    };
     let runs = [
         (
-            "true calibration, defaults (gate 2 px, SAD ≤ 20, uniqueness 0.8)",
+            "true calibration, defaults (gate 2 px, SAD ≤ 20, uniqueness 0.8, discontinuity check 5 px stereo / 3 px temporal, 60 corners per cell, 6 px apart)",
             Config::default(),
+        ),
+        (
+            "true calibration, previous defaults (no discontinuity check, 30 corners per cell, 8 px apart)",
+            Config {
+                edge_offset_px: 0,
+                temporal_edge_offset_px: 0,
+                harris: srecal::frontend::harris::HarrisConfig::default(),
+                min_distance_px: 8.0,
+                ..Config::default()
+            },
+        ),
+        (
+            "true calibration, no discontinuity check",
+            Config {
+                edge_offset_px: 0,
+                temporal_edge_offset_px: 0,
+                ..Config::default()
+            },
+        ),
+        (
+            "true calibration, stereo discontinuity check only",
+            Config {
+                temporal_edge_offset_px: 0,
+                ..Config::default()
+            },
         ),
         (
             "true calibration, no gate",
@@ -108,15 +125,41 @@ fn main() {
                 ..Config::default()
             },
         ),
-        (
-            "true calibration, previous defaults (gate 3 px, SAD ≤ 24, uniqueness 0.9)",
-            tight(3.0, 24.0, 0.9),
-        ),
-        (
-            "true calibration, gate 1.5 px, SAD ≤ 16, uniqueness 0.8",
-            tight(1.5, 16.0, 0.8),
-        ),
     ];
+    let sweep: Vec<(String, Config)> = std::env::var("SWEEP")
+        .ok()
+        .map(|v| {
+            v.split(',')
+                .map(|t| {
+                    let p: Vec<f64> = t.split('/').map(|x| x.parse().unwrap()).collect();
+                    (
+                        format!("sweep {t}"),
+                        Config {
+                            temporal_edge_offset_px: p[3] as i32,
+                            edge_continued: p[4] != 0.0,
+                            disparity_gate_px: p[5],
+                            harris: srecal::frontend::harris::HarrisConfig {
+                                threshold: p[6] as f32,
+                                per_cell: p[7] as usize,
+                                ..Default::default()
+                            },
+                            min_distance_px: p[8],
+                            edge_max_mean_sad: p[9],
+                            edge_offset_px: p[0] as i32,
+                            edge_tol_px: p[1] as i32,
+                            gate_px: p[2],
+                            ..Config::default()
+                        },
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let runs: Vec<(String, Config)> = if sweep.is_empty() {
+        runs.into_iter().map(|(n, c)| (n.to_string(), c)).collect()
+    } else {
+        sweep
+    };
     for (name, cfg) in runs {
         let mut fe = FrontEnd::new(w, h, cfg);
         let (mut rows, mut bad) = (0, 0);
@@ -134,6 +177,31 @@ fn main() {
             for row in fe.rows() {
                 if let Some(i) = reason(&r, row) {
                     why[i] += 1;
+                    if std::env::var("DIAG").is_ok() && (i == 2 || i == 1) {
+                        let x = r
+                            .surface_point(row.epoch - 1, Side::Left, [row.prev[0], row.prev[1]])
+                            .unwrap();
+                        let e = row.epoch;
+                        let d = |s, ep| {
+                            r.surface_point(
+                                ep,
+                                s,
+                                if s == Side::Left {
+                                    [row.cur[0], row.cur[1]]
+                                } else {
+                                    [row.prev[2], row.prev[3]]
+                                },
+                            )
+                            .map(|y| (y - x).norm())
+                        };
+                        eprintln!(
+                            "why {i} ep {e} prev {:?} cur {:?} dist-to-seen-point {:?} {:?}",
+                            row.prev,
+                            row.cur,
+                            d(Side::Left, e),
+                            d(Side::Right, e - 1)
+                        );
+                    }
                 }
             }
         }

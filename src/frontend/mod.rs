@@ -7,7 +7,11 @@
 //! 1. tracks every feature of the previous frame: predicted into the current left image
 //!    from the motion and its stereo depth, searched over a small window, refined;
 //! 2. matches each tracked feature into the current right image (epipolar band,
-//!    left-right check); a feature that fails either step ends its track;
+//!    left-right check); a feature that fails either step ends its track. Both matches
+//!    (and the stereo match of a new corner) are checked for a depth discontinuity
+//!    across the patch ([`stereo::neighbours_consistent`]): the patches a few px to
+//!    either side, above and below must move like the centre (occlusion edges were most
+//!    of the outlier rows on the rendered replica);
 //! 3. with a motion, rejects tracks whose left or right pixel departs from its
 //!    prediction by more than `gate_px` after removing the median departure (the
 //!    motion's own error moves all predictions alike);
@@ -102,24 +106,52 @@ pub struct Config {
     /// Largest departure (px) of a track's pixels from the motion prediction after the
     /// median departure is removed; `f64::INFINITY` disables the gate.
     pub gate_px: f64,
+    /// Depth-discontinuity check of stereo matches (new and continued tracks): the
+    /// patches this many px to either side of a corner must match within `edge_tol_px`
+    /// of its own displacement ([`stereo::neighbours_consistent`]); 0 disables it.
+    pub edge_offset_px: i32,
+    pub edge_tol_px: i32,
+    /// Largest mean SAD (grey levels) of a neighbour's best match in that check.
+    pub edge_max_mean_sad: f64,
+    /// The same check on temporal matches (the image motion of the neighbours), with
+    /// its own offset (0 disables it) and the same tolerance.
+    pub temporal_edge_offset_px: i32,
+    /// Whether the stereo check also applies to continued tracks (else to new ones only).
+    pub edge_continued: bool,
+    /// Largest departure (px) of a track's disparity change (right departure minus left
+    /// departure, u and v) from its prediction after the median is removed: the
+    /// 4-view depth consistency (a point transported by the motion keeps its depth);
+    /// `f64::INFINITY` disables it.
+    pub disparity_gate_px: f64,
 }
 
 impl Default for Config {
     fn default() -> Self {
         Config {
-            harris: HarrisConfig::default(),
+            harris: HarrisConfig {
+                per_cell: 60,
+                ..HarrisConfig::default()
+            },
             max_features: 900,
             min_depth: 4.0,
             // measured on the rendered replica (frontend_sim): 24 / 0.9 / 3 px left
-            // 7.2 % outlier rows, these 5.5 % at two thirds of the rows
+            // 7.2 % outlier rows, these 5.5 % at two thirds of the rows; with the
+            // discontinuity check (5 px stereo, 3 px temporal) and 60 corners per cell
+            // 6 px apart, 3.97 % at 176 rows per epoch (5.51 % at 185 before)
             limits: MatchLimits {
                 max_mean_sad: 20.0,
                 uniqueness: 0.8,
             },
             radius: 6,
             radius_no_motion: 15,
-            min_distance_px: 8.0,
+            min_distance_px: 6.0,
             gate_px: 2.0,
+            edge_offset_px: 5,
+            edge_tol_px: 1,
+            edge_max_mean_sad: 30.0,
+            temporal_edge_offset_px: 3,
+            edge_continued: true,
+            disparity_gate_px: f64::INFINITY,
         }
     }
 }
@@ -330,12 +362,24 @@ impl FrontEnd {
             band: ((3.0 * geo.epipolar_sigma_px.max(0.0)).ceil() as i32 + 1).min(12),
             window: self.cfg.radius,
             limits: self.cfg.limits,
+            edge: self.edge(),
         }
+    }
+
+    fn edge(&self) -> Option<(i32, i32, f64)> {
+        (self.cfg.edge_offset_px != 0).then_some((
+            self.cfg.edge_offset_px,
+            self.cfg.edge_tol_px,
+            self.cfg.edge_max_mean_sad,
+        ))
     }
 
     /// Steps 1–2: temporal then stereo matching of every previous feature.
     fn continue_tracks(&mut self, geo: &Geometry<'_>, stats: &mut FrameStats) {
-        let search = self.search(geo);
+        let mut search = self.search(geo);
+        if !self.cfg.edge_continued {
+            search.edge = None;
+        }
         self.candidates.clear();
         stats.offered = self.prev.len();
         for f in &self.prev {
@@ -351,6 +395,11 @@ impl FrontEnd {
                 centre,
                 radius,
                 &self.cfg.limits,
+                (self.cfg.temporal_edge_offset_px != 0).then_some((
+                    self.cfg.temporal_edge_offset_px,
+                    self.cfg.edge_tol_px,
+                    self.cfg.edge_max_mean_sad,
+                )),
             ) else {
                 stats.lost_temporal += 1;
                 continue;
@@ -394,18 +443,25 @@ impl FrontEnd {
         if geo.motion.is_none() || !self.cfg.gate_px.is_finite() || self.candidates.is_empty() {
             return;
         }
-        let mut median = [0.0; 4];
+        let disparity = |c: &Candidate, i: usize| match i {
+            4 => c.departure[2] - c.departure[0],
+            5 => c.departure[3] - c.departure[1],
+            _ => c.departure[i],
+        };
+        let mut median = [0.0; 6];
         for (i, m) in median.iter_mut().enumerate() {
             self.scratch.clear();
             self.scratch
-                .extend(self.candidates.iter().map(|c| c.departure[i]));
+                .extend(self.candidates.iter().map(|c| disparity(c, i)));
             let mid = self.scratch.len() / 2;
             *m = *self.scratch.select_nth_unstable_by(mid, f64::total_cmp).1;
         }
         let gate = self.cfg.gate_px;
+        let dgate = self.cfg.disparity_gate_px;
         let before = self.candidates.len();
-        self.candidates
-            .retain(|c| (0..4).all(|i| (c.departure[i] - median[i]).abs() <= gate));
+        self.candidates.retain(|c| {
+            (0..6).all(|i| (disparity(c, i) - median[i]).abs() <= if i < 4 { gate } else { dgate })
+        });
         stats.rejected_gate = before - self.candidates.len();
     }
 

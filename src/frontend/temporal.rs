@@ -5,7 +5,7 @@
 use super::RelativeMotion;
 use super::image::{PATCH_LEN, Padded, Patch};
 use super::sad::CostMap;
-use super::stereo::{MatchLimits, StereoReject};
+use super::stereo::{MatchLimits, StereoReject, neighbours_consistent};
 use super::subpixel::refine;
 use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
@@ -60,6 +60,7 @@ impl TemporalMatcher {
         predicted: [f64; 2],
         radius: i32,
         limits: &MatchLimits,
+        edge: Option<(i32, i32, f64)>,
     ) -> Result<[f64; 2], StereoReject> {
         let (tx, ty) = (f.left[0].round() as i32, f.left[1].round() as i32);
         if !prev.patch_inside(tx, ty) {
@@ -80,6 +81,21 @@ impl TemporalMatcher {
         }
         let best = self.map.best().ok_or(StereoReject::NoCurve)?;
         limits.check(&best)?;
+        if let Some((offset, tol, mean)) = edge {
+            if !neighbours_consistent(
+                prev,
+                cur,
+                (tx, ty),
+                (best.x, best.y),
+                offset,
+                tol,
+                mean * PATCH_LEN as f64,
+                1,
+                &mut self.tpl,
+            ) {
+                return Err(StereoReject::Discontinuity);
+            }
+        }
         let p = refine(prev, tx, ty, cur, best.x, best.y).ok_or(StereoReject::Refine)?;
         Ok([p[0] + ox, p[1] + oy])
     }
