@@ -295,7 +295,7 @@ impl Calibrator {
             }
         }
         if !detected.is_empty() {
-            rep.stats = self.est.redo_reopened(rows, &sigma);
+            self.est.redo_reopened(rows, &sigma, &mut rep.stats);
             self.drift.reset();
             self.step2_quiet_until = rep.stats.epoch + WINDOW as u32 + 2;
         }

@@ -229,8 +229,13 @@ impl<C: CameraModel> Estimator<C> {
     /// process noise of 1σ `sigma` (internal units, layout order; 0 leaves a parameter
     /// as it is) before it: when that update revealed a drift, its pull must not stay on
     /// the parameters that did not move. `rows` are the rows the last
-    /// [`process`](Self::process) was given.
-    pub fn redo_reopened(&mut self, rows: &[Row], sigma: &SVector<f64, CALIB_DIM>) -> EpochStats {
+    /// [`process`](Self::process) was given, `stats` what it reported.
+    pub fn redo_reopened(
+        &mut self,
+        rows: &[Row],
+        sigma: &SVector<f64, CALIB_DIM>,
+        stats: &mut EpochStats,
+    ) {
         self.srif.copy_from(&self.pre_srif);
         self.state.clone_from(&self.pre_state);
         let mut i = 0;
@@ -242,23 +247,7 @@ impl<C: CameraModel> Estimator<C> {
             }
             i += run.max(1);
         }
-        let epoch = self.state.slots.last().map_or(0, |s| s.epoch);
-        let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
-        let mut stats = EpochStats {
-            epoch,
-            rows_in: rows.len(),
-            ..EpochStats::default()
-        };
-        self.gauss_newton(rows, &mut stats);
-        if !self.inside_guard() {
-            self.srif.copy_from(&self.pre_srif);
-            self.state.clone_from(&self.pre_state);
-            stats.diverged = true;
-        }
-        if self.cfg.mode == Mode::Full {
-            stats.pose_solved |= self.reinit_newest(rows);
-        }
-        stats
+        self.update(&rows[..rows.len().min(MAX_EPOCH_ROWS)], stats);
     }
 
     /// Process epoch `epoch` with its 4-view rows (each referencing epoch − 1).
@@ -299,8 +288,19 @@ impl<C: CameraModel> Estimator<C> {
             }
         };
         let finalised = self.open_epoch(epoch, rows, needed, &mut stats);
-        let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
-        self.gauss_newton(rows, &mut stats);
+        self.update(&rows[..rows.len().min(MAX_EPOCH_ROWS)], &mut stats);
+        let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
+        EpochReport {
+            stats,
+            pose,
+            finalised,
+        }
+    }
+
+    /// The epoch's update once its pose is open: the Gauss–Newton passes, the divergence
+    /// guard, and (full mode) the newest pose re-initialised.
+    fn update(&mut self, rows: &[Row], stats: &mut EpochStats) {
+        self.gauss_newton(rows, stats);
         if !self.inside_guard() {
             self.srif.copy_from(&self.pre_srif);
             self.state.clone_from(&self.pre_state);
@@ -308,12 +308,6 @@ impl<C: CameraModel> Estimator<C> {
         }
         if self.cfg.mode == Mode::Full {
             stats.pose_solved |= self.reinit_newest(rows);
-        }
-        let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
-        EpochReport {
-            stats,
-            pose,
-            finalised,
         }
     }
 
