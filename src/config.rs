@@ -28,6 +28,9 @@ pub const V4L_BY_ID: &str = "/dev/v4l/by-id";
 // ---------------------------------------------------------------------------------
 // Tables
 
+/// A camera `device` of this name is the synthetic test pattern (bring-up, benches).
+pub const SYNTHETIC_DEVICE: &str = "synthetic";
+
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
@@ -670,7 +673,8 @@ impl Config {
             }
         }
         let (l, r) = (&self.cameras.left, &self.cameras.right);
-        if l.device_path() == r.device_path() {
+        // the synthetic pattern is one generator for both cameras
+        if l.device_path() == r.device_path() && l.device != SYNTHETIC_DEVICE {
             return Err(invalid(
                 "cameras.right.device",
                 format!("is the same device as cameras.left.device ({})", l.device),

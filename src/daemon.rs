@@ -21,8 +21,7 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// A camera `device` of this name is the synthetic test pattern (bring-up, benches).
-pub const SYNTHETIC_DEVICE: &str = "synthetic";
+pub use crate::config::SYNTHETIC_DEVICE;
 
 type Result<T> = std::result::Result<T, String>;
 
@@ -118,6 +117,13 @@ fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
 pub fn run(cfg: &Config) -> Result<Summary> {
     let (left, right) = open_cameras(cfg)?;
     let sink = crate::output::Outputs::open(&cfg.outputs).map_err(|e| e.to_string())?;
+    let dir = &cfg.persistence.state_dir;
+    std::fs::create_dir_all(dir).map_err(|e| {
+        format!(
+            "persistence.state_dir {}: cannot create it: {e} (a systemd unit's StateDirectory= makes it)",
+            dir.display()
+        )
+    })?;
     let path = crate::persist::state_path(&cfg.persistence);
     let session = crate::persist::Session::open(&path, cfg.persistence.save_every_s)?;
     let calibrator = match cfg
