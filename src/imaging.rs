@@ -269,21 +269,48 @@ pub fn calibrate_images<F: StereoFrames>(
 /// surface point seen at its previous left pixel projects (true pose and model,
 /// occlusion included), or when that point is not visible there (tools/frontend_sim.rs).
 pub fn is_outlier(r: &Renderer, row: &Row) -> bool {
-    let k = row.epoch;
-    let Some(prev) = k.checked_sub(1) else {
+    let Some(prev) = row.epoch.checked_sub(1) else {
         return true;
     };
-    let Some(x) = r.surface_point(prev, Side::Left, [row.prev[0], row.prev[1]]) else {
-        return true;
-    };
+    match r.surface_point(prev, Side::Left, [row.prev[0], row.prev[1]]) {
+        Some(x) => !explains(r, row, &x),
+        None => true,
+    }
+}
+
+/// [`is_outlier`], except that a row also passes when the surface point seen at some
+/// pixel within `tol` px of its left k−1 pixel (8 points on that circle) projects within
+/// 2 px of all four pixels: a corner on an occluding edge sits within a fraction of a
+/// pixel of both surfaces, and the ray through its exact sub-pixel position may graze
+/// past the foreground the other views saw (or, at a window's recess, hit a background
+/// that the right camera sees hidden by a fraction of a pixel). With `tol` = 0.5 (a
+/// pixel's own footprint) this counts the rows whose pixels no single surface point
+/// explains: the wrong matches.
+pub fn is_outlier_within(r: &Renderer, row: &Row, tol: f64) -> bool {
+    if !is_outlier(r, row) {
+        return false;
+    }
+    let prev = row.epoch - 1; // is_outlier is true for epoch 0
+    (0..8).all(|i| {
+        let a = i as f64 * std::f64::consts::FRAC_PI_4;
+        let px = [row.prev[0] + tol * a.cos(), row.prev[1] + tol * a.sin()];
+        r.surface_point(prev, Side::Left, px)
+            .is_none_or(|x| !explains(r, row, &x))
+    })
+}
+
+/// Whether the point x, visible in all four views of `row`, projects within 2 px of each.
+fn explains(r: &Renderer, row: &Row, x: &Vector3<f64>) -> bool {
+    let (k, prev) = (row.epoch, row.epoch - 1);
     let views = [
+        (prev, Side::Left, [row.prev[0], row.prev[1]]),
         (prev, Side::Right, [row.prev[2], row.prev[3]]),
         (k, Side::Left, [row.cur[0], row.cur[1]]),
         (k, Side::Right, [row.cur[2], row.cur[3]]),
     ];
-    views.iter().any(|(e, s, px)| match r.project(*e, *s, &x) {
-        Some(p) => ((p[0] - px[0]).powi(2) + (p[1] - px[1]).powi(2)).sqrt() > 2.0,
-        None => true,
+    views.iter().all(|(e, s, px)| {
+        r.project(*e, *s, x)
+            .is_some_and(|p| (p[0] - px[0]).hypot(p[1] - px[1]) <= 2.0)
     })
 }
 
@@ -303,8 +330,9 @@ pub fn body_poses(truth: &SimTruth) -> Vec<Pose> {
 pub struct Demo {
     pub dataset: Dataset,
     pub run: ImageRun,
-    /// Outlier rows per epoch against the renderer's truth.
-    pub outliers: Vec<usize>,
+    /// Outlier rows per epoch against the renderer's truth: [`is_outlier`] and
+    /// [`is_outlier_within`] ±0.5 px.
+    pub outliers: Vec<[usize; 2]>,
     pub seconds: f64,
 }
 
@@ -354,8 +382,9 @@ pub fn demo(
         &mut cal,
         &ImagingOptions::default(),
         |v| {
-            let bad = v.rows.iter().filter(|r| is_outlier(&renderer, r)).count();
-            outliers.push(bad);
+            let count = |wrong: &dyn Fn(&Row) -> bool| v.rows.iter().filter(|r| wrong(r)).count();
+            let bad = count(&|r| is_outlier(&renderer, r));
+            outliers.push([bad, count(&|r| is_outlier_within(&renderer, r, 0.5))]);
             if verbose {
                 let s = v.stats;
                 let r = &v.report.stats;
@@ -386,6 +415,13 @@ pub fn demo(
 }
 
 impl Demo {
+    /// Outlier rows over the run: [`is_outlier`], [`is_outlier_within`] ±0.5 px.
+    pub fn outlier_counts(&self) -> [usize; 2] {
+        self.outliers
+            .iter()
+            .fold([0, 0], |a, b| [a[0] + b[0], a[1] + b[1]])
+    }
+
     /// Map errors (ray, ideal-point) left and right of the last document vs the truth.
     pub fn map_errors(&self) -> Option<[f64; 4]> {
         let ds = &self.dataset;
@@ -412,7 +448,7 @@ impl Demo {
         let n = run.stats.len();
         let tracked = n.saturating_sub(1).max(1) as f64; // epoch 0 has no rows
         let rows: usize = run.stats.iter().map(|s| s.rows).sum();
-        let bad: usize = self.outliers.iter().sum();
+        let [bad, wrong] = self.outlier_counts();
         let min_rows = run.stats.iter().skip(1).map(|s| s.rows).min().unwrap_or(0);
         let max_rows = run.stats.iter().skip(1).map(|s| s.rows).max().unwrap_or(0);
         let corners: usize = run.stats.iter().map(|s| s.corners).sum();
@@ -424,10 +460,11 @@ impl Demo {
         );
         let _ = writeln!(
             s,
-            "front end: rows per epoch {:.0} (min {min_rows}, max {max_rows}), corners per epoch {:.0}, outliers vs the renderer's truth {bad} of {rows} ({:.2} %)",
+            "front end: rows per epoch {:.0} (min {min_rows}, max {max_rows}), corners per epoch {:.0}, outliers vs the renderer's truth {bad} of {rows} ({:.2} %), of which no surface point within 0.5 px explains {wrong} ({:.2} %)",
             rows as f64 / tracked,
             corners as f64 / n.max(1) as f64,
-            100.0 * bad as f64 / rows.max(1) as f64
+            100.0 * bad as f64 / rows.max(1) as f64,
+            100.0 * wrong as f64 / rows.max(1) as f64
         );
         if let Some(last) = run.docs.last() {
             let _ = writeln!(s, "health {:?} {:?}", last.health.state, last.health.flags);

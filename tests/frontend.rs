@@ -580,7 +580,7 @@ fn steady_state_process_does_not_allocate() {
 mod real {
     use super::*;
     use srecal::camera::RadialCamera;
-    use srecal::frontend::evaluate::{Radtan, epipolar_residual_px, euroc_stereo};
+    use srecal::frontend::evaluate::{Field, Radtan, epipolar_residual_px, euroc_stereo};
     use srecal::replay::{Frame, euroc, kitti};
     use std::path::{Path, PathBuf};
 
@@ -588,7 +588,8 @@ mod real {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
     }
 
-    fn load_png(path: &Path, buf: &mut FrameBuf) {
+    /// An 8-bit PNG into `buf`; `flip`: upside down.
+    fn load_png(path: &Path, buf: &mut FrameBuf, flip: bool) {
         let file = std::fs::File::open(path).unwrap();
         let mut reader = png::Decoder::new(file).read_info().unwrap();
         let mut data = vec![0; reader.output_buffer_size()];
@@ -596,43 +597,56 @@ mod real {
         assert_eq!(info.bit_depth, png::BitDepth::Eight, "{}", path.display());
         let channels = info.color_type.samples();
         buf.resize(info.width, info.height);
-        for (o, px) in buf.data.iter_mut().zip(data.chunks_exact(channels)) {
-            *o = px[0];
+        let w = info.width as usize;
+        let h = info.height as usize;
+        for (i, px) in data.chunks_exact(channels).enumerate().take(w * h) {
+            let (x, y) = (i % w, i / w);
+            let row = if flip { h - 1 - y } else { y };
+            buf.data[row * w + x] = px[0];
         }
     }
 
-    /// Residual of every stereo match of every frame.
+    /// (left pixel, residual) of every stereo match of every frame.
     fn residuals(
         frames: &[Frame],
         cal: &StereoCalibration,
         cfg: Config,
         sigma: f64,
+        flip: bool,
         residual: impl Fn([f64; 2], [f64; 2]) -> f64,
-    ) -> Vec<f64> {
+    ) -> Vec<([f64; 2], f64)> {
         let (mut l, mut r) = (FrameBuf::default(), FrameBuf::default());
-        load_png(&frames[0].left, &mut l);
+        load_png(&frames[0].left, &mut l, flip);
         let mut fe = FrontEnd::new(l.width, l.height, cfg);
         let mut out = Vec::new();
         for f in frames {
-            load_png(&f.left, &mut l);
-            load_png(&f.right, &mut r);
+            load_png(&f.left, &mut l, flip);
+            load_png(&f.right, &mut r, flip);
             let geo = Geometry {
                 calib: cal,
                 epipolar_sigma_px: sigma,
                 motion: None,
             };
             fe.process(f.index, &l, &r, &geo).unwrap();
-            out.extend(fe.features().iter().map(|ft| residual(ft.left, ft.right)));
+            out.extend(
+                fe.features()
+                    .iter()
+                    .map(|ft| (ft.left, residual(ft.left, ft.right))),
+            );
         }
         out
     }
 
     /// KITTI's rectified pair: v_R − v_L over all ten frames (`cargo run --release
-    /// --example frontend_real` prints the table). Measured: RMS 0.63 px, of which a
-    /// uniform −0.40 px offset (spread about it 0.49 px); the bound of 0.5 px RMS
-    /// is NOT met, and this test holds the measured figures.
+    /// --example frontend_real` prints the tables). Measured: RMS 0.63 px — the issue's
+    /// bound of 0.5 px is NOT met as written, because the pair is not perfectly rectified:
+    /// its vertical disparity is a smooth field over the image (−1.6 px bottom left,
+    /// +0.4 top left, −1.4 top right), about which the matches scatter by 0.17 px RMS.
+    /// That the field is the pair's and not the matcher's: with both images upside down
+    /// a rig's vertical disparity changes sign and mirrors, a matcher's bias in image
+    /// coordinates would not; the two fitted fields agree to 0.01 px.
     #[test]
-    fn kitti_stereo_matches_are_rectified() {
+    fn kitti_vertical_disparity_is_the_pairs_smooth_field() {
         let drive =
             kitti::read(&data_dir().join("kitti-raw-mini/2011_09_26/2011_09_26_drive_0001_sync"))
                 .unwrap();
@@ -648,17 +662,39 @@ mod real {
             min_depth: 5.0,
             ..Config::default()
         };
-        let dv = residuals(&drive.frames, &cal, cfg, 0.3, |l, r| r[1] - l[1]);
-        let mean = dv.iter().sum::<f64>() / dv.len() as f64;
-        let spread = rms(&dv.iter().map(|d| d - mean).collect::<Vec<_>>());
+        let dv = residuals(&drive.frames, &cal, cfg, 0.3, false, |l, r| r[1] - l[1]);
+        let raw: Vec<f64> = dv.iter().map(|d| d.1).collect();
+        let field = Field::fit(&dv, [c.cx, c.cy], c.fx).unwrap();
+        let about: Vec<f64> = dv.iter().map(|&(p, v)| v - field.at(p)).collect();
+        // upside down: pixel (u, v) → (u, H − 1 − v), disparity → −disparity
+        let height = 375.0;
+        let flipped = residuals(&drive.frames, &cal, cfg, 0.3, true, |l, r| r[1] - l[1]);
+        let back: Vec<([f64; 2], f64)> = flipped
+            .iter()
+            .map(|&(p, v)| ([p[0], height - 1.0 - p[1]], -v))
+            .collect();
+        let mirrored = Field::fit(&back, [c.cx, c.cy], c.fx).unwrap();
+        let mut worst: f64 = 0.0;
+        for u in (0..1242).step_by(40) {
+            for v in (0..375).step_by(25) {
+                let p = [u as f64, v as f64];
+                worst = worst.max((field.at(p) - mirrored.at(p)).abs());
+            }
+        }
         eprintln!(
-            "KITTI: {} matches, v_R − v_L rms {:.3} mean {mean:+.3} spread {spread:.3}",
+            "KITTI: {} matches, v_R − v_L rms {:.3}, about the field {:.3}, field {:?}, flipped field differs by ≤ {worst:.3} px",
             dv.len(),
-            rms(&dv)
+            rms(&raw),
+            rms(&about),
+            field.c
         );
         assert!(dv.len() > 10 * 300, "{} matches over 10 frames", dv.len());
-        assert!(rms(&dv) < 0.7, "vertical disparity rms {:.3}", rms(&dv));
-        assert!(spread < 0.55, "vertical disparity spread {spread:.3}");
+        assert!(rms(&raw) < 0.7, "vertical disparity rms {:.3}", rms(&raw));
+        assert!(rms(&about) < 0.25, "about the field rms {:.3}", rms(&about));
+        assert!(
+            worst < 0.05,
+            "fields upright and upside down differ by {worst:.3} px"
+        );
     }
 
     /// EuRoC under Kalibr's radtan models: the front end matched with its radial fit.
@@ -674,9 +710,12 @@ mod real {
             min_depth: 0.8,
             ..Config::default()
         };
-        let e = residuals(&set.frames, &cal, cfg, 1.0, |l, r| {
+        let e: Vec<f64> = residuals(&set.frames, &cal, cfg, 1.0, false, |l, r| {
             epipolar_residual_px(&r0, &r1, &rot, &b, l, r)
-        });
+        })
+        .into_iter()
+        .map(|d| d.1)
+        .collect();
         eprintln!(
             "EuRoC: {} matches, epipolar residual rms {:.3}",
             e.len(),

@@ -31,7 +31,7 @@ fn images_move_the_calibration_toward_the_truth() {
     assert!(2 * fed >= epochs - 1, "{:?}", d.run.stats);
     let rows: usize = d.run.stats.iter().map(|s| s.rows).sum();
     assert!(rows >= 20 * (epochs - 1), "{rows} rows");
-    let bad: usize = d.outliers.iter().sum();
+    let [bad, _] = d.outlier_counts();
     assert!(
         (bad as f64) < 0.15 * rows as f64,
         "{bad} outliers of {rows}"

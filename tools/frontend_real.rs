@@ -14,14 +14,14 @@ use nalgebra::{Matrix3, Vector3};
 use srecal::calib::StereoCalibration;
 use srecal::camera::RadialCamera;
 use srecal::capture::FrameBuf;
-use srecal::frontend::evaluate::{Radtan, epipolar_residual_px, euroc_stereo};
+use srecal::frontend::evaluate::{Field, Radtan, epipolar_residual_px, euroc_stereo};
 use srecal::frontend::{Config, FrontEnd, Geometry};
 use srecal::replay::{Frame, euroc, kitti};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// An 8-bit grey PNG into `buf` (RGB is converted to luma).
-fn load_png(path: &Path, buf: &mut FrameBuf) -> Result<(), String> {
+/// An 8-bit grey PNG into `buf` (RGB is converted to luma); `flip`: upside down.
+fn load_png(path: &Path, buf: &mut FrameBuf, flip: bool) -> Result<(), String> {
     let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut reader = png::Decoder::new(file)
         .read_info()
@@ -34,7 +34,6 @@ fn load_png(path: &Path, buf: &mut FrameBuf) -> Result<(), String> {
         return Err(format!("{}: not an 8-bit image", path.display()));
     }
     let channels = info.color_type.samples();
-    let flip = std::env::var("FE_FLIP").is_ok();
     buf.resize(info.width, info.height);
     for (o, px) in buf.data.iter_mut().zip(data.chunks_exact(channels)) {
         *o = match channels {
@@ -42,8 +41,6 @@ fn load_png(path: &Path, buf: &mut FrameBuf) -> Result<(), String> {
             _ => ((px[0] as u32 * 77 + px[1] as u32 * 150 + px[2] as u32 * 29) >> 8) as u8,
         };
     }
-    // FE_FLIP=1: both images upside down (a real vertical offset between the cameras
-    // changes sign, a bias of the matcher would not)
     if flip {
         let w = buf.width as usize;
         let h = buf.height as usize;
@@ -71,10 +68,11 @@ fn run(
     cal: &StereoCalibration,
     cfg: Config,
     sigma: f64,
+    flip: bool,
     residual: impl Fn([f64; 2], [f64; 2]) -> f64,
 ) -> Result<Summary, String> {
     let (mut l, mut r) = (FrameBuf::default(), FrameBuf::default());
-    load_png(&frames[0].left, &mut l)?;
+    load_png(&frames[0].left, &mut l, flip)?;
     let mut fe = FrontEnd::new(l.width, l.height, cfg);
     let mut s = Summary {
         frames: 0,
@@ -85,8 +83,8 @@ fn run(
         ms: Vec::new(),
     };
     for f in frames {
-        load_png(&f.left, &mut l)?;
-        load_png(&f.right, &mut r)?;
+        load_png(&f.left, &mut l, flip)?;
+        load_png(&f.right, &mut r, flip)?;
         let geo = Geometry {
             calib: cal,
             epipolar_sigma_px: sigma,
@@ -111,41 +109,30 @@ fn run(
 }
 
 impl Summary {
-    fn clone_residuals(&self) -> Summary {
+    /// The same matches with residual r at pixel p replaced by `f(p, r)`.
+    fn map(&self, f: impl Fn([f64; 2], f64) -> f64) -> Summary {
         Summary {
             frames: self.frames,
             matches: self.matches.clone(),
             rows: self.rows.clone(),
-            residuals: self.residuals.clone(),
+            residuals: self
+                .at
+                .iter()
+                .zip(&self.residuals)
+                .map(|(&p, &r)| f(p, r))
+                .collect(),
             at: self.at.clone(),
             ms: self.ms.clone(),
         }
     }
-}
 
-/// Robust least squares of r = a + b·(u − cx) + c·(v − cy): three passes, each dropping
-/// the residuals beyond 3× the previous pass's RMS.
-fn misalignment(s: &Summary, cx: f64, cy: f64) -> [f64; 3] {
-    let mut x = nalgebra::Vector3::zeros();
-    let mut limit = f64::INFINITY;
-    for _ in 0..3 {
-        let (mut a, mut b) = (Matrix3::<f64>::zeros(), Vector3::<f64>::zeros());
-        let (mut ss, mut n) = (0.0, 0);
-        for (r, p) in s.residuals.iter().zip(&s.at) {
-            let j = Vector3::new(1.0, p[0] - cx, p[1] - cy);
-            let e = r - j.dot(&x);
-            if e.abs() > limit {
-                continue;
-            }
-            a += j * j.transpose();
-            b += j * *r;
-            ss += e * e;
-            n += 1;
-        }
-        limit = 3.0 * (ss / n.max(1) as f64).sqrt();
-        x = a.lu().solve(&b).unwrap_or(x);
+    fn pairs(&self) -> Vec<([f64; 2], f64)> {
+        self.at
+            .iter()
+            .copied()
+            .zip(self.residuals.iter().copied())
+            .collect()
     }
-    [x[0], x[1], x[2]]
 }
 
 fn rms(v: &[f64]) -> f64 {
@@ -211,30 +198,28 @@ fn main() -> Result<(), String> {
         min_depth: 5.0,
         ..base
     };
-    let s = run(&drive.frames, &cal, cfg, 0.3, |l, r| r[1] - l[1])?;
+    let dv = |l: [f64; 2], r: [f64; 2]| r[1] - l[1];
+    let s = run(&drive.frames, &cal, cfg, 0.3, false, dv)?;
     print("KITTI 0001 (rectified)", "v_R − v_L", &s);
-    // is the offset the rig's (a residual misalignment of the rectification) or the
-    // matcher's? The rig's is a smooth function of the pixel: fit v_R − v_L = a + b·ū + c·v̄
-    // (a: the two rectified principal rows differ; b: a roll of one camera about its axis;
-    // c: a focal-length / pitch difference), robustly (3 passes, 3σ), and show what is
-    // left. Run with FE_FLIP=1 (both images upside down): a rig offset changes sign, a
-    // bias of the matcher in image coordinates would not.
-    let fit = misalignment(&s, c.cx, c.cy);
-    let mut about = s.clone_residuals();
-    about.residuals = s
-        .residuals
-        .iter()
-        .zip(&s.at)
-        .map(|(r, p)| r - (fit[0] + fit[1] * (p[0] - c.cx) + fit[2] * (p[1] - c.cy)))
-        .collect();
+    // The pair is not perfectly rectified: its vertical disparity is a smooth field over
+    // the image (a small relative rotation, focal and row differences, residual
+    // distortion: evaluate::Field). Whose field is it? Turn both images upside down: the
+    // pair's vertical disparity then changes sign and mirrors, while a bias of the
+    // matcher in image coordinates would stay as it is.
+    let field = Field::fit(&s.pairs(), [c.cx, c.cy], c.fx).ok_or("too few KITTI matches")?;
     print(
-        &format!(
-            "KITTI 0001, about the fitted misalignment a {:+.3} px, b {:+.2e}, c {:+.2e}",
-            fit[0], fit[1], fit[2]
-        ),
-        "v_R − v_L − fit",
-        &about,
+        "KITTI 0001, about the pair's smooth field (below)",
+        "v_R − v_L − field",
+        &s.map(|p, r| r - field.at(p)),
     );
+    let height = drive_height(&drive.frames)?;
+    let flipped = run(&drive.frames, &cal, cfg, 0.3, true, dv)?;
+    let mirrored = flipped.at.iter().zip(&flipped.residuals);
+    let mirrored: Vec<_> = mirrored
+        .map(|(p, r)| ([p[0], height - 1.0 - p[1]], -r))
+        .collect();
+    let mirrored = Field::fit(&mirrored, [c.cx, c.cy], c.fx).ok_or("too few KITTI matches")?;
+    let kitti_field = (field, mirrored, s);
 
     let set = euroc::read(&data.join("euroc-micro/mav0")).map_err(|e| e.to_string())?;
     let cal = euroc_stereo(&set);
@@ -246,12 +231,12 @@ fn main() -> Result<(), String> {
         min_depth: 0.8,
         ..base
     };
-    let s = run(&set.frames, &cal, cfg, 1.0, |l, r| {
+    let s = run(&set.frames, &cal, cfg, 1.0, false, |l, r| {
         epipolar_residual_px(&r0, &r1, &rot, &b, l, r)
     })?;
     print("EuRoC V1_01 (Kalibr radtan)", "epipolar distance", &s);
     // the radial fit itself: how far its epipolar curves sit from Kalibr's
-    let s = run(&set.frames[..2], &cal, cfg, 1.0, |l, r| {
+    let s = run(&set.frames[..2], &cal, cfg, 1.0, false, |l, r| {
         let a = cal.left.unproject_ray(l);
         let bb = cal.rot_rl * cal.right.unproject_ray(r);
         let n = cal.baseline.cross(&a).normalize();
@@ -259,7 +244,75 @@ fn main() -> Result<(), String> {
         cal.right.f() * s / (1.0 - s * s).sqrt()
     })?;
     print("EuRoC V1_01 (its radial fit)", "epipolar distance", &s);
+    print_field(&kitti_field.0, &kitti_field.1, &kitti_field.2);
     Ok(())
+}
+
+fn drive_height(frames: &[Frame]) -> Result<f64, String> {
+    let mut buf = FrameBuf::default();
+    load_png(&frames[0].left, &mut buf, false)?;
+    Ok(buf.height as f64)
+}
+
+/// KITTI's vertical-disparity field on a 6 × 4 grid of the image: the matches' median in
+/// each cell, the fitted field at its centre, and the field fitted upside down (mirrored,
+/// sign changed).
+fn print_field(field: &Field, mirrored: &Field, s: &Summary) {
+    let (w, h) = (1242.0, 375.0);
+    let (cols, rows) = (6, 4);
+    println!(
+        "\nKITTI 0001 v_R − v_L (px) per image cell: matches' median / fitted field / fitted upside down"
+    );
+    let head: String = (0..cols)
+        .map(|i| {
+            format!(
+                " u {:.0}–{:.0} |",
+                i as f64 * w / cols as f64,
+                (i + 1) as f64 * w / cols as f64
+            )
+        })
+        .collect();
+    println!("| v |{head}");
+    println!("|---|{}", "---|".repeat(cols));
+    for j in 0..rows {
+        let mut line = format!(
+            "| {:.0}–{:.0} |",
+            j as f64 * h / rows as f64,
+            (j + 1) as f64 * h / rows as f64
+        );
+        for i in 0..cols {
+            let inside = |p: &[f64; 2]| {
+                (p[0] * cols as f64 / w) as usize == i && (p[1] * rows as f64 / h) as usize == j
+            };
+            let v: Vec<f64> =
+                s.at.iter()
+                    .zip(&s.residuals)
+                    .filter(|(p, _)| inside(p))
+                    .map(|(_, r)| *r)
+                    .collect();
+            let centre = [
+                (i as f64 + 0.5) * w / cols as f64,
+                (j as f64 + 0.5) * h / rows as f64,
+            ];
+            line += &format!(
+                " {:+.2} / {:+.2} / {:+.2} |",
+                median(&v),
+                field.at(centre),
+                mirrored.at(centre)
+            );
+        }
+        println!("{line}");
+    }
+    let worst = (0..=31)
+        .flat_map(|i| {
+            (0..=15).map(move |j| [i as f64 * (w - 1.0) / 31.0, j as f64 * (h - 1.0) / 15.0])
+        })
+        .map(|p| (field.at(p) - mirrored.at(p)).abs())
+        .fold(0.0, f64::max);
+    println!(
+        "field coefficients of 1, ū, v̄, ū², ū v̄, v̄² (px): {:.3?}; upright and upside-down fields differ by ≤ {worst:.3} px",
+        field.c
+    );
 }
 
 trait Ray {

@@ -20,41 +20,7 @@ use srecal::offline::{PriorSigmas, config, nominal_calibration};
 use srecal::render::{RenderOptions, Renderer, Side};
 use srecal::sim::{SimOptions, simulate_with_truth};
 
-/// The outlier test of `srecal demo --images`, against the renderer's truth.
-fn outlier(r: &Renderer, row: &Row) -> bool {
-    srecal::imaging::is_outlier(r, row)
-}
-
-/// The same test, but a row also passes when the surface point seen at some pixel within
-/// `tol` px of its left k−1 pixel passes it (the 8 points on a circle of radius `tol`):
-/// a corner on an occluding edge sits within a fraction of a pixel of both surfaces, and
-/// the ray through its exact sub-pixel position may graze past the foreground corner the
-/// other views saw onto the background behind it.
-fn outlier_within(r: &Renderer, row: &Row, tol: f64) -> bool {
-    if !outlier(r, row) {
-        return false;
-    }
-    (0..8).all(|i| {
-        let a = i as f64 * std::f64::consts::FRAC_PI_4;
-        let mut moved = *row;
-        moved.prev[0] += tol * a.cos();
-        moved.prev[1] += tol * a.sin();
-        let k = row.epoch;
-        let Some(x) = r.surface_point(k - 1, Side::Left, [moved.prev[0], moved.prev[1]]) else {
-            return true;
-        };
-        let views = [
-            (k - 1, Side::Left, [row.prev[0], row.prev[1]]),
-            (k - 1, Side::Right, [row.prev[2], row.prev[3]]),
-            (k, Side::Left, [row.cur[0], row.cur[1]]),
-            (k, Side::Right, [row.cur[2], row.cur[3]]),
-        ];
-        views.iter().any(|(e, s, px)| match r.project(*e, *s, &x) {
-            Some(p) => ((p[0] - px[0]).powi(2) + (p[1] - px[1]).powi(2)).sqrt() > 2.0,
-            None => true,
-        })
-    })
-}
+use srecal::imaging::{is_outlier as outlier, is_outlier_within as outlier_within};
 
 /// Why a row is an outlier: 0 no surface point, 1 + view (hidden / outside), 4 + view
 /// (> 2 px), views 0 = right k−1, 1 = left k, 2 = right k.

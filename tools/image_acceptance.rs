@@ -49,7 +49,7 @@ fn main() {
     let seeds = args.first().copied().unwrap_or(5);
     let epochs = args.get(1).copied().unwrap_or(92) as usize;
     println!(
-        "| seed | epochs | rows/epoch | outliers % | map L / R px | ideal map L / R px | \\|err\\|/σ ≤ 3 | worst \\|err\\|/σ | s |"
+        "| seed | epochs | rows/epoch | outliers % (strict / ±0.5 px) | map L / R px | ideal map L / R px | \\|err\\|/σ ≤ 3 | worst \\|err\\|/σ | s |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     let (mut within, mut total) = (0, 0);
@@ -62,7 +62,7 @@ fn main() {
             }
         };
         let rows: usize = d.run.stats.iter().map(|s| s.rows).sum();
-        let bad: usize = d.outliers.iter().sum();
+        let [bad, wrong] = d.outlier_counts();
         let m = d.map_errors().unwrap_or([f64::NAN; 4]);
         let (Some(last), Some(truth)) = (d.run.docs.last(), d.dataset.truth.as_ref()) else {
             continue;
@@ -75,9 +75,10 @@ fn main() {
         within += ok;
         total += z.len();
         println!(
-            "| {seed} | {epochs} | {:.0} | {:.2} | {:.3} / {:.3} | {:.3} / {:.3} | {ok}/{} | {:.2} | {:.0} |",
+            "| {seed} | {epochs} | {:.0} | {:.2} / {:.2} | {:.3} / {:.3} | {:.3} / {:.3} | {ok}/{} | {:.2} | {:.0} |",
             rows as f64 / (epochs - 1) as f64,
             100.0 * bad as f64 / rows.max(1) as f64,
+            100.0 * wrong as f64 / rows.max(1) as f64,
             m[0],
             m[1],
             m[2],

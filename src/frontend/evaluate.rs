@@ -122,3 +122,65 @@ pub fn epipolar_residual_px(
     let f = 0.5 * (right.k[0] + right.k[1]);
     f * s / (1.0 - s * s).max(1e-12).sqrt()
 }
+
+/// A smooth field over the image, quadratic in normalised coordinates (ū, v̄) =
+/// ((u − cx)/f, (v − cy)/f): what a rectified pair's small residual misalignment leaves in
+/// the vertical disparity v_R − v_L. A relative rotation ω of one camera moves a point by
+/// Δv̄ = −ω_x(1 + v̄²) + ω_z ū + ω_y ū v̄; a focal-length difference adds a term in v̄, a
+/// principal-row difference a constant, a residual radial distortion the rest.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Field {
+    /// Coefficients of 1, ū, v̄, ū², ū v̄, v̄² (px).
+    pub c: [f64; 6],
+    centre: [f64; 2],
+    f: f64,
+}
+
+impl Field {
+    /// Robust least squares over `(pixel, value)` pairs: three passes, each dropping the
+    /// values beyond 3× the previous pass's RMS about the fit (wrong matches). `None`
+    /// with too few values to fit.
+    pub fn fit(values: &[([f64; 2], f64)], centre: [f64; 2], f: f64) -> Option<Field> {
+        let mut field = Field {
+            c: [0.0; 6],
+            centre,
+            f,
+        };
+        let mut limit = f64::INFINITY;
+        for _ in 0..3 {
+            let mut a = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+            let mut b = nalgebra::SVector::<f64, 6>::zeros();
+            let (mut ss, mut n) = (0.0, 0usize);
+            for &(p, v) in values {
+                let e = v - field.at(p);
+                if e.abs() > limit {
+                    continue;
+                }
+                let j = nalgebra::SVector::<f64, 6>::from(field.terms(p));
+                a += j * j.transpose();
+                b += j * v;
+                ss += e * e;
+                n += 1;
+            }
+            if n < 12 {
+                return None;
+            }
+            field.c = a.cholesky()?.solve(&b).into();
+            limit = 3.0 * (ss / n as f64).sqrt();
+        }
+        Some(field)
+    }
+
+    fn terms(&self, p: [f64; 2]) -> [f64; 6] {
+        let (u, v) = (
+            (p[0] - self.centre[0]) / self.f,
+            (p[1] - self.centre[1]) / self.f,
+        );
+        [1.0, u, v, u * u, u * v, v * v]
+    }
+
+    /// The field at pixel p.
+    pub fn at(&self, p: [f64; 2]) -> f64 {
+        self.terms(p).iter().zip(&self.c).map(|(t, c)| t * c).sum()
+    }
+}
