@@ -138,7 +138,9 @@ fn front_end_feeds_the_live_pipeline() {
 /// 63–68: 8–27 rows, one epoch with no measurement); the poses there rest on a handful of
 /// points, and step 2's jump test, whose scale is learnt from ordinary epochs, read them
 /// as a knock of the mount (a false DRIFT_BORESIGHT at epoch 73) until it was made to
-/// skip pairs around LOW_FEATURES epochs.
+/// skip pairs around LOW_FEATURES epochs. The whole replica is also held to the front-end
+/// issue's bounds: ≤ 2 % wrong rows (measured 0.64 %; 4.10 % by the exact-ray test, see
+/// `imaging::is_outlier_within`) and the step-1 map error within 2 × 0.2 px.
 #[test]
 fn a_featureless_stretch_raises_no_drift_flag() {
     let d = demo(4, 92, Mode::Full, false, false).expect("image run");
@@ -156,4 +158,56 @@ fn a_featureless_stretch_raises_no_drift_flag() {
         .filter(|(_, f)| f.starts_with("DRIFT_"))
         .collect();
     assert!(drift.is_empty(), "{drift:?}");
+
+    let rows: usize = d.run.stats.iter().map(|s| s.rows).sum();
+    let [strict, wrong] = d.outlier_counts();
+    let e = d.map_errors().unwrap();
+    eprintln!("rows {rows}, outliers {strict} (exact ray), {wrong} (±0.5 px); map errors {e:.3?}");
+    assert!(50 * wrong <= rows, "{wrong} wrong rows of {rows}");
+    assert!(e[2] <= 0.4 && e[3] <= 0.4, "ideal-point map errors {e:.3?}");
+}
+
+/// The truth test behind the outlier rates: a row made of the true projections of one
+/// surface point passes both forms; the same row with one pixel 3 px off fails both.
+#[test]
+fn the_outlier_test_tells_a_wrong_pixel() {
+    use srecal::dataset::Row;
+    use srecal::imaging::{is_outlier, is_outlier_within};
+    use srecal::render::{RenderOptions, Renderer, Side};
+    use srecal::sim::{SimOptions, simulate_with_truth};
+    let (_, truth) = simulate_with_truth(&SimOptions {
+        epochs: 3,
+        ..SimOptions::paper(1)
+    });
+    let r = Renderer::new(&truth, RenderOptions::default());
+    let mut checked = 0;
+    for v in (40..440).step_by(40) {
+        for u in (40..600).step_by(40) {
+            let px = [u as f64 + 0.3, v as f64 + 0.7];
+            let Some(x) = r.surface_point(1, Side::Left, px) else {
+                continue;
+            };
+            let (Some(pr), Some(cl), Some(cr)) = (
+                r.project(1, Side::Right, &x),
+                r.project(2, Side::Left, &x),
+                r.project(2, Side::Right, &x),
+            ) else {
+                continue;
+            };
+            let row = Row {
+                epoch: 2,
+                cur: [cl[0], cl[1], cr[0], cr[1]],
+                prev: [px[0], px[1], pr[0], pr[1]],
+                track: None,
+            };
+            assert!(!is_outlier(&r, &row), "{row:?}");
+            assert!(!is_outlier_within(&r, &row, 0.5), "{row:?}");
+            let mut wrong = row;
+            wrong.cur[2] += 3.0;
+            assert!(is_outlier(&r, &wrong), "{wrong:?}");
+            assert!(is_outlier_within(&r, &wrong, 0.5), "{wrong:?}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 50, "{checked} points visible in all four views");
 }
