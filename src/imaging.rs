@@ -389,10 +389,11 @@ pub fn demo(
                 let s = v.stats;
                 let r = &v.report.stats;
                 eprintln!(
-                    "epoch {:4}: corners {:4} offered {:4} lost temporal/stereo/gate {}/{}/{} rows {:4} outliers {:3} new {:4} | accepted {:4} chi2/dof {:.3} {:?}",
+                    "epoch {:4}: corners {:4} offered {:4} out of view {:4} lost temporal/stereo/gate {}/{}/{} rows {:4} outliers {:3} new {:4} | accepted {:4} chi2/dof {:.3} {:?}",
                     v.epoch,
                     s.corners,
                     s.offered,
+                    s.left_view,
                     s.lost_temporal,
                     s.lost_stereo,
                     s.rejected_gate,

@@ -520,7 +520,7 @@ fn features_predicted_out_of_view_end_their_tracks() {
         "{} rows from features out of view",
         stats.rows
     );
-    assert_eq!(stats.lost_temporal, offered);
+    assert_eq!(stats.left_view, offered);
     // without a motion the same frame continues (almost) every track
     let (l2, r2) = render(&scene, &cal, &poses[0]);
     let mut fe = FrontEnd::new(W, H, Config::default());

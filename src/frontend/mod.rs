@@ -168,6 +168,9 @@ pub struct FrameStats {
     pub corners: usize,
     /// Features of the previous frame offered for tracking.
     pub offered: usize,
+    /// Tracks ended because the motion predicts them out of either image.
+    pub left_view: usize,
+    /// Tracks whose temporal search failed.
     pub lost_temporal: usize,
     pub lost_stereo: usize,
     pub rejected_gate: usize,
@@ -401,7 +404,7 @@ impl FrontEnd {
                 // lock onto whatever looks alike there (on the replica: a periodic
                 // façade translating by about its period per epoch)
                 (Some(_), _) => {
-                    stats.lost_temporal += 1;
+                    stats.left_view += 1;
                     continue;
                 }
             };
