@@ -113,6 +113,8 @@ fn main() {
         cfg.harris.per_cell = p[2] as usize;
     }
     let mut fe = FrontEnd::new(W, H, cfg);
+    // FE_BENCH_ROWS=1 prints every frame's rows: diff them between two builds
+    let dump = std::env::var("FE_BENCH_ROWS").is_ok();
     let geo = |m| Geometry {
         calib: &cal,
         epipolar_sigma_px: 0.3,
@@ -137,6 +139,11 @@ fn main() {
         let dt = t0.elapsed().as_secs_f64() * 1e3;
         let dc = (thread_cpu() - c0) * 1e3;
         ON.store(false, Relaxed);
+        if dump {
+            for r in fe.rows() {
+                println!("{k} {:?} {:?} {:?}", r.track, r.cur, r.prev);
+            }
+        }
         if counted {
             allocs += ALLOCS.load(Relaxed);
             total.push(dt);

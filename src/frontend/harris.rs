@@ -64,12 +64,18 @@ pub fn cell_of(x: f64, y: f64, width: usize, height: usize) -> usize {
 pub struct Harris {
     width: usize,
     height: usize,
-    /// gx², gy², gx·gy of one row, then of the last five rows smoothed along x.
-    row: Vec<f32>,
+    /// 64 gx², 64 gy², 64 gx·gy of one row (integers), then of the last five rows
+    /// smoothed along x.
+    row: Vec<i32>,
     ring: Vec<f32>,
+    /// The responses of the last three rows and their maxima over x ± 1: the 3×3
+    /// maxima of the middle row, taken as its responses are ready, so that no pass
+    /// over a whole-image buffer leaves the cache.
     resp: Vec<f32>,
-    tmp: Vec<f32>,
-    maxed: Vec<f32>,
+    hmax: Vec<f32>,
+    /// Grid column of each x and grid row of each y ([`cell_of`] at integer pixels).
+    cell_x: Vec<u8>,
+    cell_y: Vec<u8>,
     /// CELLS × CELL_CAP corners, each cell's sorted by decreasing score.
     cells: Vec<Corner>,
     counts: [usize; CELLS],
@@ -77,7 +83,6 @@ pub struct Harris {
 
 impl Harris {
     pub fn new(width: usize, height: usize) -> Harris {
-        let n = width * height;
         let empty = Corner {
             x: 0.0,
             y: 0.0,
@@ -88,11 +93,16 @@ impl Harris {
         Harris {
             width,
             height,
-            row: vec![0.0; 3 * width],
+            row: vec![0; 3 * width],
             ring: vec![0.0; 3 * 5 * width],
-            resp: vec![0.0; n],
-            tmp: vec![0.0; n],
-            maxed: vec![0.0; n],
+            resp: vec![0.0; 3 * width],
+            hmax: vec![0.0; 3 * width],
+            cell_x: (0..width)
+                .map(|x| cell_of(x as f64, 0.0, width, height) as u8)
+                .collect(),
+            cell_y: (0..height)
+                .map(|y| (cell_of(0.0, y as f64, width, height) / GRID_COLS) as u8)
+                .collect(),
             cells: vec![empty; CELLS * CELL_CAP],
             counts: [0; CELLS],
         }
@@ -117,52 +127,27 @@ impl Harris {
     /// half the detector's time, for the ~2000 corners kept of which a frame starts ~40
     /// tracks.)
     pub fn detect_integer(&mut self, img: &FrameBuf, cfg: &HarrisConfig) {
-        let (w, h) = (self.width, self.height);
-        debug_assert_eq!(img.data.len(), w * h);
-        self.response(&img.data, cfg.k);
+        debug_assert_eq!(img.data.len(), self.width * self.height);
         self.counts = [0; CELLS];
-        let cap = cfg.per_cell.min(CELL_CAP);
-        // 3×3 maxima: a max-filtered copy (vectorised), then a scan that skips 16-pixel
-        // runs without a candidate (most of them)
-        max3x3(&self.resp, &mut self.tmp, &mut self.maxed, w, h);
-        const RUN: usize = 16;
-        for y in BORDER..h.saturating_sub(BORDER) {
-            let (x0, x1) = (BORDER, w.saturating_sub(BORDER));
-            let mut x = x0;
-            while x < x1 {
-                let n = RUN.min(x1 - x);
-                let (r, m) = (&self.resp[y * w + x..][..n], &self.maxed[y * w + x..][..n]);
-                let hit = r
-                    .iter()
-                    .zip(m)
-                    .fold(false, |a, (&s, &mx)| a | ((s > cfg.threshold) & (s >= mx)));
-                if hit {
-                    let (mut rr, mut mm) = ([0f32; RUN], [0f32; RUN]);
-                    rr[..n].copy_from_slice(r);
-                    mm[..n].copy_from_slice(m);
-                    for i in 0..n {
-                        if rr[i] > cfg.threshold && rr[i] >= mm[i] {
-                            self.insert(x + i, y, rr[i], cap);
-                        }
-                    }
-                }
-                x += n;
-            }
-        }
+        self.response(&img.data, cfg);
     }
 
     /// R = det M − k (tr M)² of the structure tensor M: Sobel gradients (÷8: grey
     /// levels per pixel), their products smoothed by [1 4 6 4 1]/16 along x then y.
-    /// One pass down the image: each row's products are smoothed along x into a ring of
-    /// five rows, from which the response of the row two above is smoothed along y, so
-    /// the working set stays in cache. The 3-pixel frame of `resp` is 0.
-    fn response(&mut self, img: &[u8], k: f32) {
+    /// Up to the x smoothing every value is an integer / 1024 below 2²⁴ / 1024, exact in
+    /// f32, so that part runs in integers (no conversion per input pixel) and gives the
+    /// floats a float pass would; the y smoothing rounds, in f32. One pass down the
+    /// image: each row's products are smoothed along x into a ring of five rows, from
+    /// which the response of the row two above is smoothed along y, so the working set
+    /// stays in cache; the row above that one then has the responses around it and its
+    /// corners are taken ([`Self::maxima`]).
+    fn response(&mut self, img: &[u8], cfg: &HarrisConfig) {
         const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
         let (w, h) = (self.width, self.height);
-        self.resp.fill(0.0);
         if w < 7 || h < 7 {
             return;
         }
+        let k = cfg.k;
         self.ring.fill(0.0);
         for y in 1..h - 1 {
             sobel_products(img, w, y, &mut self.row);
@@ -170,15 +155,12 @@ impl Harris {
             for ch in 0..3 {
                 let src = &self.row[ch * w..(ch + 1) * w];
                 let n = w - 4;
-                let s: [&[f32]; 5] = std::array::from_fn(|i| &src[i..i + n]);
+                let s: [&[i32]; 5] = std::array::from_fn(|i| &src[i..i + n]);
                 let o = (ch * 5 + slot) * w + 2;
                 let d = &mut self.ring[o..o + n];
                 for i in 0..n {
-                    d[i] = K[0] * s[0][i]
-                        + K[1] * s[1][i]
-                        + K[2] * s[2][i]
-                        + K[3] * s[3][i]
-                        + K[4] * s[4][i];
+                    let m = s[0][i] + 4 * s[1][i] + 6 * s[2][i] + 4 * s[3][i] + s[4][i];
+                    d[i] = m as f32 * (1.0 / 1024.0);
                 }
             }
             if y < 5 {
@@ -200,7 +182,8 @@ impl Harris {
                 rows(1).map(|s| &s[3..3 + n]),
                 rows(2).map(|s| &s[3..3 + n]),
             );
-            let out = &mut self.resp[c * w + 3..c * w + 3 + n];
+            let resp = &mut self.resp[(c % 3) * w..(c % 3 + 1) * w];
+            let out = &mut resp[3..3 + n];
             for i in 0..n {
                 let v = |r: &[&[f32]; 5]| {
                     K[0] * r[0][i]
@@ -213,6 +196,56 @@ impl Harris {
                 let tr = xx + yy;
                 out[i] = xx * yy - xy * xy - k * tr * tr;
             }
+            // x ± 1 maxima over x = 4..w − 4, all of whose responses are computed
+            let n = w - 8;
+            let (l, mid, r) = (&resp[3..3 + n], &resp[4..4 + n], &resp[5..5 + n]);
+            let hm = &mut self.hmax[(c % 3) * w + 4..(c % 3) * w + 4 + n];
+            for i in 0..n {
+                hm[i] = max(max(l[i], mid[i]), r[i]);
+            }
+            if c > BORDER && c - 1 < h - BORDER {
+                self.maxima(c - 1, cfg);
+            }
+        }
+    }
+
+    /// Takes the corners of row y (3×3 maxima above the threshold, as the ring holds the
+    /// responses and x ± 1 maxima of rows y − 1..=y + 1): 16 pixels compared at once
+    /// into a bit mask, whose set bits (few) are visited.
+    fn maxima(&mut self, y: usize, cfg: &HarrisConfig) {
+        const RUN: usize = 16;
+        let w = self.width;
+        let cap = cfg.per_cell.min(CELL_CAP);
+        let row = |r: usize| (r % 3) * w;
+        let (o, om, op) = (row(y), row(y - 1), row(y + 1));
+        let (x0, x1) = (BORDER, w.saturating_sub(BORDER));
+        let mut x = x0;
+        while x < x1 {
+            let n = RUN.min(x1 - x);
+            let mut bits = 0u32;
+            if n == RUN {
+                let s: &[f32; RUN] = self.resp[o + x..o + x + RUN].try_into().unwrap();
+                let a: &[f32; RUN] = self.hmax[om + x..om + x + RUN].try_into().unwrap();
+                let b: &[f32; RUN] = self.hmax[o + x..o + x + RUN].try_into().unwrap();
+                let c: &[f32; RUN] = self.hmax[op + x..op + x + RUN].try_into().unwrap();
+                for i in 0..RUN {
+                    let m = max(max(a[i], b[i]), c[i]);
+                    bits |= (((s[i] > cfg.threshold) & (s[i] >= m)) as u32) << i;
+                }
+            } else {
+                for i in 0..n {
+                    let j = x + i;
+                    let m = max(max(self.hmax[om + j], self.hmax[o + j]), self.hmax[op + j]);
+                    let s = self.resp[o + j];
+                    bits |= (((s > cfg.threshold) & (s >= m)) as u32) << i;
+                }
+            }
+            while bits != 0 {
+                let i = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                self.insert(x + i, y, self.resp[o + x + i], cap);
+            }
+            x += n;
         }
     }
 
@@ -222,7 +255,7 @@ impl Harris {
     }
 
     fn insert(&mut self, x: usize, y: usize, s: f32, cap: usize) {
-        let cell = cell_of(x as f64, y as f64, self.width, self.height);
+        let cell = self.cell_y[y] as usize * GRID_COLS + self.cell_x[x] as usize;
         let list = &mut self.cells[cell * CELL_CAP..cell * CELL_CAP + cap];
         let n = self.counts[cell];
         if n == cap && list[cap - 1].score >= s {
@@ -244,6 +277,13 @@ impl Harris {
     }
 }
 
+/// The larger of two responses (never NaN): one `maxps`, where `f32::max` adds NaN
+/// handling to every lane.
+#[inline]
+fn max(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
 /// The sub-pixel position (Förstner) of a corner of `img` found by [`Harris`].
 pub fn subpixel(img: &FrameBuf, c: &Corner) -> [f64; 2] {
     let (x, y) = forstner(
@@ -256,9 +296,9 @@ pub fn subpixel(img: &FrameBuf, c: &Corner) -> [f64; 2] {
     [x, y]
 }
 
-/// gx², gy², gx·gy of row y (Sobel ÷ 8) into `out` (three rows of w; first and last
-/// pixel 0).
-fn sobel_products(img: &[u8], w: usize, y: usize, out: &mut [f32]) {
+/// 64 gx², 64 gy², 64 gx·gy of row y (gx, gy: Sobel ÷ 8) into `out` (three rows of w;
+/// first and last pixel 0).
+fn sobel_products(img: &[u8], w: usize, y: usize, out: &mut [i32]) {
     let n = w - 2;
     let row = |r: usize, dx: usize| &img[r * w + dx..r * w + dx + n];
     let (a0, a1, a2) = (row(y - 1, 0), row(y - 1, 1), row(y - 1, 2));
@@ -268,39 +308,12 @@ fn sobel_products(img: &[u8], w: usize, y: usize, out: &mut [f32]) {
     let (yy, xy) = rest.split_at_mut(w);
     let (xx, yy, xy) = (&mut xx[1..1 + n], &mut yy[1..1 + n], &mut xy[1..1 + n]);
     for i in 0..n {
-        let f = |r: &[u8]| r[i] as f32;
-        let gx = (f(a2) + 2.0 * f(b2) + f(c2) - f(a0) - 2.0 * f(b0) - f(c0)) * 0.125;
-        let gy = (f(c0) + 2.0 * f(c1) + f(c2) - f(a0) - 2.0 * f(a1) - f(a2)) * 0.125;
+        let f = |r: &[u8]| r[i] as i32;
+        let gx = f(a2) + 2 * f(b2) + f(c2) - f(a0) - 2 * f(b0) - f(c0);
+        let gy = f(c0) + 2 * f(c1) + f(c2) - f(a0) - 2 * f(a1) - f(a2);
         xx[i] = gx * gx;
         yy[i] = gy * gy;
         xy[i] = gx * gy;
-    }
-}
-
-/// `out` = the maximum over each pixel's 3×3 neighbourhood (the outer frame is left
-/// as it was; no corner is taken there); `tmp` holds the horizontal pass.
-fn max3x3(src: &[f32], tmp: &mut [f32], out: &mut [f32], w: usize, h: usize) {
-    if w < 3 || h < 3 {
-        return;
-    }
-    let n = w - 2;
-    for (s, t) in src.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
-        let (a, b, c) = (&s[..n], &s[1..n + 1], &s[2..n + 2]);
-        let d = &mut t[1..n + 1];
-        for i in 0..n {
-            d[i] = a[i].max(b[i]).max(c[i]);
-        }
-    }
-    for y in 1..h - 1 {
-        let (a, b, c) = (
-            &tmp[(y - 1) * w..y * w],
-            &tmp[y * w..(y + 1) * w],
-            &tmp[(y + 1) * w..(y + 2) * w],
-        );
-        let d = &mut out[y * w..(y + 1) * w];
-        for i in 0..w {
-            d[i] = a[i].max(b[i]).max(c[i]);
-        }
     }
 }
 
@@ -351,4 +364,126 @@ fn forstner_window(img: &[u8], w: usize, h: usize, cx: i32, cy: i32) -> Option<(
     }
     let (qx, qy) = ((c * bx - b * by) / det, (a * by - b * bx) / det);
     Some((cx as f64 + qx, cy as f64 + qy))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The detector written plainly: whole-image buffers, a 3×3 maximum per pixel, each
+    /// cell's candidates stably sorted by decreasing score.
+    fn reference(img: &FrameBuf, cfg: &HarrisConfig) -> Vec<Vec<(i32, i32, f32)>> {
+        const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+        let (w, h) = (img.width as usize, img.height as usize);
+        let px = |x: usize, y: usize| img.data[y * w + x] as f32;
+        let mut prod = vec![[0f32; 3]; w * h];
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let gx = (px(x + 1, y - 1) + 2.0 * px(x + 1, y) + px(x + 1, y + 1)
+                    - px(x - 1, y - 1)
+                    - 2.0 * px(x - 1, y)
+                    - px(x - 1, y + 1))
+                    * 0.125;
+                let gy = (px(x - 1, y + 1) + 2.0 * px(x, y + 1) + px(x + 1, y + 1)
+                    - px(x - 1, y - 1)
+                    - 2.0 * px(x, y - 1)
+                    - px(x + 1, y - 1))
+                    * 0.125;
+                prod[y * w + x] = [gx * gx, gy * gy, gx * gy];
+            }
+        }
+        let mut sx = vec![[0f32; 3]; w * h];
+        for y in 1..h - 1 {
+            for x in 2..w - 2 {
+                for ch in 0..3 {
+                    sx[y * w + x][ch] = (0..5).fold(0.0, |a, i| {
+                        let v = K[i] * prod[y * w + x + i - 2][ch];
+                        if i == 0 { v } else { a + v }
+                    });
+                }
+            }
+        }
+        let mut resp = vec![0f32; w * h];
+        for y in 3..h - 3 {
+            for x in 3..w - 3 {
+                let v = |ch: usize| {
+                    (0..5).fold(0.0, |a, i| {
+                        let v = K[i] * sx[(y + i - 2) * w + x][ch];
+                        if i == 0 { v } else { a + v }
+                    })
+                };
+                let (xx, yy, xy) = (v(0), v(1), v(2));
+                let tr = xx + yy;
+                resp[y * w + x] = xx * yy - xy * xy - cfg.k * tr * tr;
+            }
+        }
+        let mut cells = vec![Vec::new(); CELLS];
+        for y in BORDER..h - BORDER {
+            for x in BORDER..w - BORDER {
+                let s = resp[y * w + x];
+                let mut m = f32::MIN;
+                for dy in 0..3 {
+                    for dx in 0..3 {
+                        m = m.max(resp[(y + dy - 1) * w + x + dx - 1]);
+                    }
+                }
+                if s > cfg.threshold && s >= m {
+                    cells[cell_of(x as f64, y as f64, w, h)].push((x as i32, y as i32, s));
+                }
+            }
+        }
+        for c in cells.iter_mut() {
+            c.sort_by(|a, b| b.2.total_cmp(&a.2));
+            c.truncate(cfg.per_cell.min(CELL_CAP));
+        }
+        cells
+    }
+
+    #[test]
+    fn detect_integer_equals_the_plain_detector() {
+        for (w, h, seed, blur) in [(97, 71, 1u64, 0), (160, 120, 2, 1), (128, 96, 3, 2)] {
+            let mut img = FrameBuf::new(w, h);
+            let mut s = seed;
+            let noise: Vec<u8> = (0..w * h)
+                .map(|_| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (s >> 56) as u8
+                })
+                .collect();
+            // box blur: fewer, stronger corners besides pure noise
+            let (wu, hu) = (w as usize, h as usize);
+            for y in 0..hu {
+                for x in 0..wu {
+                    let (mut sum, mut n) = (0u32, 0u32);
+                    for yy in y.saturating_sub(blur)..(y + blur + 1).min(hu) {
+                        for xx in x.saturating_sub(blur)..(x + blur + 1).min(wu) {
+                            sum += noise[yy * wu + xx] as u32;
+                            n += 1;
+                        }
+                    }
+                    img.data[y * wu + x] = (sum / n) as u8;
+                }
+            }
+            let cfg = HarrisConfig {
+                per_cell: 40,
+                ..HarrisConfig::default()
+            };
+            let mut harris = Harris::new(wu, hu);
+            harris.detect_integer(&img, &cfg);
+            let want = reference(&img, &cfg);
+            let mut total = 0;
+            for (cell, want) in want.iter().enumerate() {
+                let got: Vec<_> = harris
+                    .cell(cell)
+                    .iter()
+                    .map(|c| (c.ix, c.iy, c.score))
+                    .collect();
+                assert_eq!(&got, want, "{w}×{h} cell {cell}");
+                total += got.len();
+            }
+            assert!(total > 50, "{w}×{h}: {total} corners");
+        }
+    }
 }

@@ -107,6 +107,106 @@ fn sad16_avx2(tpl: &Wide, img: &Padded, x0: i32, y: i32, out: &mut [u16; LANES])
     }
 }
 
+/// [`sad16`] for the three rows y, y + 1, y + 2 at once: under AVX2 each of the 13 image
+/// rows they span is loaded once and scored against the (up to three) template rows it
+/// meets, where three [`sad16`] calls load 33.
+#[inline]
+pub fn sad16x3(tpl: &Wide, img: &Padded, x0: i32, y: i32, out: &mut [[u16; LANES]; 3]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        sad16x3_avx2(tpl, img, x0, y, out)
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    {
+        for (k, o) in out.iter_mut().enumerate() {
+            sad16_portable(tpl, img, x0, y + k as i32, o);
+        }
+    }
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline]
+fn sad16x3_avx2(tpl: &Wide, img: &Padded, x0: i32, y: i32, out: &mut [[u16; LANES]; 3]) {
+    use std::arch::x86_64::*;
+    const SPAN: usize = PATCH + 2;
+    let o = img.index(x0 - HALF, y - HALF);
+    let stride = img.stride;
+    assert!(o + (SPAN - 1) * stride + 32 <= img.data.len());
+    // SAFETY: the assert bounds every load below; AVX2 is enabled at compile time
+    unsafe {
+        let base = img.data.as_ptr().add(o);
+        // image row j: the 16 + 8 candidates' bytes and the column of the zero byte
+        let load = |j: usize| {
+            let p = base.add(j * stride);
+            let lo = _mm_loadu_si128(p as *const __m128i);
+            let mid = _mm_loadu_si128(p.add(8) as *const __m128i);
+            let hi = _mm_loadu_si128(p.add(16) as *const __m128i);
+            let c = _mm256_cvtepu8_epi16(_mm_loadu_si128(p.add(PATCH) as *const __m128i));
+            (_mm256_set_m128i(mid, lo), _mm256_set_m128i(hi, mid), c)
+        };
+        // image row j against template row t, into one candidate row's sums
+        let score = |acc: &mut __m256i, col: &mut __m256i, (a, a8, c), t: usize| {
+            let t = _mm256_loadu_si256(tpl.rows[t].as_ptr() as *const __m256i);
+            let s = _mm256_add_epi16(*acc, _mm256_mpsadbw_epu8::<0b000_000>(a, t));
+            let s = _mm256_add_epi16(s, _mm256_mpsadbw_epu8::<0b101_101>(a, t));
+            *acc = _mm256_add_epi16(s, _mm256_mpsadbw_epu8::<0b010_010>(a8, t));
+            *col = _mm256_add_epi16(*col, c);
+        };
+        let z = _mm256_setzero_si256();
+        let (mut a0, mut a1, mut a2, mut c0, mut c1, mut c2) = (z, z, z, z, z, z);
+        // image row j is template row j − k of candidate row k: rows 0 and 1 start
+        // the first two candidate rows, 2..PATCH feed all three, the last two finish
+        // the later ones (written out so that the sums stay in registers)
+        let r = load(0);
+        score(&mut a0, &mut c0, r, 0);
+        let r = load(1);
+        score(&mut a0, &mut c0, r, 1);
+        score(&mut a1, &mut c1, r, 0);
+        for j in 2..PATCH {
+            let r = load(j);
+            score(&mut a0, &mut c0, r, j);
+            score(&mut a1, &mut c1, r, j - 1);
+            score(&mut a2, &mut c2, r, j - 2);
+        }
+        let r = load(PATCH);
+        score(&mut a1, &mut c1, r, PATCH - 1);
+        score(&mut a2, &mut c2, r, PATCH - 2);
+        let r = load(PATCH + 1);
+        score(&mut a2, &mut c2, r, PATCH - 1);
+        for (k, (acc, col)) in [(a0, c0), (a1, c1), (a2, c2)].into_iter().enumerate() {
+            let r = _mm256_sub_epi16(acc, col);
+            _mm256_storeu_si256(out[k].as_mut_ptr() as *mut __m256i, r);
+        }
+    }
+}
+
+/// Calls `f(y, costs)` with the [`sad16`] costs of every row y in ya..=yb (three at a
+/// time where it can).
+#[inline]
+pub fn sad16_rows(
+    tpl: &Wide,
+    img: &Padded,
+    x0: i32,
+    ya: i32,
+    yb: i32,
+    mut f: impl FnMut(i32, &[u16; LANES]),
+) {
+    let mut y = ya;
+    let mut three = [[0u16; LANES]; 3];
+    while y + 2 <= yb {
+        sad16x3(tpl, img, x0, y, &mut three);
+        for (k, c) in three.iter().enumerate() {
+            f(y + k as i32, c);
+        }
+        y += 3;
+    }
+    while y <= yb {
+        sad16(tpl, img, x0, y, &mut three[0]);
+        f(y, &three[0]);
+        y += 1;
+    }
+}
+
 #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
 #[inline]
 fn sad16_portable(tpl: &Wide, img: &Padded, x0: i32, y: i32, out: &mut [u16; LANES]) {
@@ -160,7 +260,8 @@ impl Default for CostMap {
             y0: 0,
             cols: 0,
             rows: 0,
-            cost: vec![UNSET; MAX_COLS * MAX_ROWS],
+            // LANES past the last cell: a block's 16 costs are blended in whole
+            cost: vec![UNSET; MAX_COLS * MAX_ROWS + LANES],
         }
     }
 }
@@ -179,24 +280,33 @@ impl CostMap {
         (self.x0, self.x0 + self.cols as i32)
     }
 
-    /// Scores the candidates (x, y), x in [xa, xb), that lie in the map and whose patch
-    /// lies inside the image.
-    pub fn score_span(&mut self, tpl: &Wide, img: &Padded, xa: i32, xb: i32, y: i32) {
-        let iy = y - self.y0;
-        if iy < 0 || iy >= self.rows as i32 || y < MARGIN || y >= img.height as i32 - MARGIN {
-            return;
-        }
+    /// Scores the candidates (x, y), x in [xa, xb), y in ya..=yb, that lie in the map and
+    /// whose patch lies inside the image.
+    pub fn score_rows(&mut self, tpl: &Wide, img: &Padded, xa: i32, xb: i32, ya: i32, yb: i32) {
+        let ya = ya.max(self.y0).max(MARGIN);
+        let yb = yb
+            .min(self.y0 + self.rows as i32 - 1)
+            .min(img.height as i32 - MARGIN - 1);
         let xa = xa.max(self.x0).max(MARGIN);
         let xb = xb
             .min(self.x0 + self.cols as i32)
             .min(img.width as i32 - MARGIN);
-        let mut block = [0u16; LANES];
         let mut x = xa;
         while x < xb {
-            sad16(tpl, img, x, y, &mut block);
             let n = ((xb - x) as usize).min(LANES);
-            let o = iy as usize * self.cols + (x - self.x0) as usize;
-            self.cost[o..o + n].copy_from_slice(&block[..n]);
+            let (cols, cost) = (self.cols, &mut self.cost);
+            let ix = (x - self.x0) as usize;
+            let y0 = self.y0;
+            // the first n in, the cells after them kept (they may be the next row's): a
+            // vector blend where a copy of n would call memcpy
+            let keep: [u16; LANES] = std::array::from_fn(|i| if i < n { 0 } else { u16::MAX });
+            sad16_rows(tpl, img, x, ya, yb, |y, block| {
+                let o = (y - y0) as usize * cols + ix;
+                let dst: &mut [u16; LANES] = (&mut cost[o..o + LANES]).try_into().unwrap();
+                for i in 0..LANES {
+                    dst[i] = (block[i] & !keep[i]) | (dst[i] & keep[i]);
+                }
+            });
             x += LANES as i32;
         }
     }
@@ -289,6 +399,24 @@ mod tests {
                     }
                 }
                 assert_eq!(out[d as usize] as u32, s, "x0 {x0} y {y} d {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn sad16x3_equals_three_sad16() {
+        let (w, h) = (80, 60);
+        let mut img = Padded::new(w, h);
+        img.load(&noise(w as u32, h as u32, 5));
+        let mut p = [0u8; PATCH_LEN];
+        img.patch(40, 30, &mut p);
+        let wide = Wide::from_patch(&p);
+        let (mut three, mut one) = ([[0u16; LANES]; 3], [0u16; LANES]);
+        for (x0, y) in [(6, 6), (20, 30), (60, 48), (-2, 10), (33, 0)] {
+            sad16x3(&wide, &img, x0, y, &mut three);
+            for (k, t) in three.iter().enumerate() {
+                sad16(&wide, &img, x0, y + k as i32, &mut one);
+                assert_eq!(*t, one, "x0 {x0} y {y} row {k}");
             }
         }
     }

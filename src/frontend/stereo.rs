@@ -8,7 +8,7 @@
 //! right image to the left along the reverse curve (left-right consistency).
 
 use super::image::{PATCH_LEN, Padded, Patch};
-use super::sad::{Best, CostMap, LANES, Wide};
+use super::sad::{Best, CostMap, LANES, Wide, sad16_rows};
 use super::subpixel::refine;
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, RadialCamera};
@@ -76,8 +76,7 @@ impl Curve {
         rho_max: f64,
     ) -> Option<Curve> {
         let a = from
-            .unproject(&Vector2::new(pixel[0], pixel[1]))
-            .ray
+            .unproject_ray(&Vector2::new(pixel[0], pixel[1]))
             .normalize();
         let mut curve = Curve {
             u: [0.0; 3],
@@ -85,7 +84,7 @@ impl Curve {
         };
         for i in 0..3 {
             let rho = rho_max * i as f64 / 2.0;
-            let p = to.project(&(c * (a - o * rho)))?.pixel;
+            let (p, _) = to.project_point(&(c * (a - o * rho)))?;
             curve.u[i] = p.x;
             curve.v[i] = p.y;
         }
@@ -147,9 +146,7 @@ fn search_curve(
         let (va, vb, vm) = (v_of(xs), v_of(xe - 1), v_of((xs + xe) / 2));
         let lo = va.min(vb).min(vm).round() as i32 - band;
         let hi = va.max(vb).max(vm).round() as i32 + band;
-        for y in lo..=hi {
-            map.score_span(tpl, img, xs, xe, y);
-        }
+        map.score_rows(tpl, img, xs, xe, lo, hi);
         xs = xe;
     }
     map.best()
@@ -294,10 +291,9 @@ pub fn ray_and_inverse_depth(
 ) -> (Vector3<f64>, f64) {
     let a = cal
         .left
-        .unproject(&Vector2::new(left[0], left[1]))
-        .ray
+        .unproject_ray(&Vector2::new(left[0], left[1]))
         .normalize();
-    let r = (cal.rot_rl * cal.right.unproject(&Vector2::new(right[0], right[1])).ray).normalize();
+    let r = (cal.rot_rl * cal.right.unproject_ray(&Vector2::new(right[0], right[1]))).normalize();
     let b = &cal.baseline;
     // λ a − μ r = b in least squares, unit a and r
     let c = a.dot(&r);
@@ -380,17 +376,17 @@ pub(crate) fn neighbours_consistent_with(
         }
         a.patch(px, py, tpl);
         wide.set(tpl);
-        let mut out = [0u16; LANES];
         let (mut best, mut bdx) = (u16::MAX, 0i32);
-        for dy in -rows..=rows {
-            super::sad::sad16(wide, b, qx - half, qy + dy, &mut out);
-            for (d, &c) in out.iter().enumerate() {
-                if c < best {
-                    best = c;
-                    bdx = d as i32 - half;
-                }
+        // the first strict minimum in row-major order: a row's own minimum (a vector
+        // reduction), located only when it improves on the rows before
+        sad16_rows(wide, b, qx - half, qy - rows, qy + rows, |_, out| {
+            let m = out.iter().copied().fold(u16::MAX, u16::min);
+            if m < best {
+                let at = (0..LANES).fold(0u32, |a, i| a | ((out[i] == m) as u32) << i);
+                best = m;
+                bdx = at.trailing_zeros() as i32 - half;
             }
-        }
+        });
         if bdx.abs() > tol || best as f64 > max_cost {
             return false;
         }

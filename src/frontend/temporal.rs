@@ -27,9 +27,9 @@ pub struct Feature {
 pub fn predict(cal: &StereoCalibration, m: &RelativeMotion, f: &Feature) -> Option<[[f64; 2]; 2]> {
     // x_k ∝ R·a + ρ·t: the homogeneous form keeps points at infinity (ρ = 0) finite
     let x = m.rot * f.ray + m.trans * f.rho;
-    let l = cal.left.project(&x)?.pixel;
+    let (l, _) = cal.left.project_point(&x)?;
     let xr = cal.rot_rl.transpose() * (x - cal.baseline * f.rho);
-    let r = cal.right.project(&xr)?.pixel;
+    let (r, _) = cal.right.project_point(&xr)?;
     Some([[l.x, l.y], [r.x, r.y]])
 }
 
@@ -78,10 +78,14 @@ impl TemporalMatcher {
         self.wide.set(&self.tpl);
         let side = (2 * radius + 1) as usize;
         self.map.reset(cx - radius, cy - radius, side, side);
-        for y in cy - radius..=cy + radius {
-            self.map
-                .score_span(&self.wide, cur, cx - radius, cx + radius + 1, y);
-        }
+        self.map.score_rows(
+            &self.wide,
+            cur,
+            cx - radius,
+            cx + radius + 1,
+            cy - radius,
+            cy + radius,
+        );
         let best = self.map.best().ok_or(StereoReject::NoCurve)?;
         limits.check(&best)?;
         if let Some((offset, tol, mean)) = edge {
