@@ -157,33 +157,51 @@ impl RadialCamera {
         (w * g, m_w, m_q)
     }
 
-    /// Observed offset from the principal point whose ideal offset is `m` (Newton on
-    /// ρ(1 − K(ρ)) = ρ'). `None` beyond the fold of the radial map.
-    fn distort(&self, m: &Vector2<f64>) -> Option<Vector2<f64>> {
-        let target = m.norm();
-        if target < 1e-12 {
-            return Some(*m);
-        }
-        let s2 = 1.0 / (self.f0 * self.f0);
-        // first-order inverse as the start: Newton then needs one or two steps
-        let mut r = target * (1.0 + self.radial(target * target * s2).0);
-        for _ in 0..30 {
-            let (k, dk) = self.radial(r * r * s2);
-            let phi = r * (1.0 - k) - target;
-            let dphi = 1.0 - k - 2.0 * r * r * s2 * dk;
-            if !(dphi > 1e-6) {
-                return None;
+    /// Observed offset w = λ·m from the principal point whose ideal offset is `m`, with
+    /// ρ² = |w|²/f0², K(ρ²) and K'(ρ²) there (Newton-type iteration on λ(1 − K(λ²u)) = 1,
+    /// u = |m|²/f0²). `None` beyond the fold of the radial map.
+    fn distort(&self, m: &Vector2<f64>, s2: f64) -> Option<Distorted> {
+        let u = m.norm_squared() * s2;
+        let (q1, q2, q3) = (self.p[3], self.p[4], self.p[5]);
+        // Projections dominate an epoch's time, and they are chains of dependent
+        // divisions: solve for the scale λ (no square root, no division by the radius),
+        // start from the inverse series to third order (its error is O(K⁴), under a
+        // pixel in the image corners, rather than O(K²)), take Halley steps (cubic: one
+        // suffices inside most of the image, two in the corners), and test convergence
+        // on the residual before stepping, which costs nothing, rather than on the step
+        // after it, which costs one more iteration. |φ/φ'| is the distance to the root:
+        // λ to 10⁻¹², w to 10⁻¹² of the radius.
+        let a2 = 3.0 * q1 * q1 + q2;
+        let a3 = q1 * (12.0 * q1 * q1 + 8.0 * q2) + q3;
+        let series = 1.0 + u * (q1 + u * (a2 + u * a3));
+        let solve = |mut l: f64| {
+            for _ in 0..30 {
+                let x = l * l * u;
+                let (k, dk) = self.radial(x);
+                let phi = l * (1.0 - k) - 1.0;
+                let dphi = 1.0 - k - 2.0 * x * dk;
+                if !(dphi > 1e-6) {
+                    return None;
+                }
+                if phi.abs() <= 1e-12 * dphi {
+                    return Some(Distorted {
+                        w: m * l,
+                        rho2: x,
+                        k,
+                        dk,
+                    });
+                }
+                // φ'' = −(6·K' + 4·x·K'')·λ·u
+                let ddphi = -(6.0 * dk + 4.0 * x * (2.0 * q2 + 6.0 * x * q3)) * l * u;
+                l -= 2.0 * phi * dphi / (2.0 * dphi * dphi - phi * ddphi);
+                if !(l > 0.0) {
+                    return None;
+                }
             }
-            let step = phi / dphi;
-            r -= step;
-            if !(r > 0.0) {
-                return None;
-            }
-            if step.abs() < 1e-11 * target.max(1.0) {
-                return Some(m * (r / target));
-            }
-        }
-        None
+            None
+        };
+        // near the fold the series may overshoot it: the first-order inverse does not
+        solve(series).or_else(|| solve(1.0 + self.radial(u).0))
     }
 
     /// What projecting a camera-frame point shares between [`CameraModel::project`] and
@@ -195,12 +213,32 @@ impl RadialCamera {
             return None;
         }
         let f = self.f();
-        let xn = Vector2::new(point.x / z, point.y / z);
-        let w = self.distort(&(xn * f))?;
-        let (_, m_w, m_q) = self.ideal(&w);
-        let inv = m_w.try_inverse()?;
-        let dm_dpoint =
-            SMatrix::<f64, 2, 3>::new(f / z, 0.0, -f * xn.x / z, 0.0, f / z, -f * xn.y / z);
+        let iz = 1.0 / z;
+        let xn = Vector2::new(point.x * iz, point.y * iz);
+        let s2 = 1.0 / (self.f0 * self.f0);
+        let Distorted { w, rho2, k, dk } = self.distort(&(xn * f), s2)?;
+        // ∂m/∂w = g·I − c·w·wᵀ inverts in closed form (Sherman–Morrison), one division
+        let (g, c) = (1.0 - k, 2.0 * dk * s2);
+        let d = g - c * w.norm_squared();
+        let det = g * d;
+        if det == 0.0 {
+            return None;
+        }
+        let id = 1.0 / det;
+        let (a, b) = (d * id, c * id);
+        let inv = Matrix2::new(
+            a + b * w.x * w.x,
+            b * w.x * w.y,
+            b * w.x * w.y,
+            a + b * w.y * w.y,
+        );
+        let m_q = SMatrix::<f64, 2, 3>::from_columns(&[
+            -w * rho2,
+            -w * rho2 * rho2,
+            -w * rho2 * rho2 * rho2,
+        ]);
+        let fz = f * iz;
+        let dm_dpoint = SMatrix::<f64, 2, 3>::new(fz, 0.0, -fz * xn.x, 0.0, fz, -fz * xn.y);
         Some(Forward {
             xn,
             w,
@@ -209,6 +247,14 @@ impl RadialCamera {
             dm_dpoint,
         })
     }
+}
+
+/// The result of [`RadialCamera::distort`].
+struct Distorted {
+    w: Vector2<f64>,
+    rho2: f64,
+    k: f64,
+    dk: f64,
 }
 
 struct Forward {
@@ -375,6 +421,68 @@ mod tests {
                 (d - pr.d_point.column(j)).norm() < 1e-6 * (1.0 + d.norm()),
                 "point {j}"
             );
+        }
+    }
+
+    impl RadialCamera {
+        /// dφ/dr of r(1 − K(r²/f0²)) at `r` px.
+        fn slope(&self, r: f64, s2: f64) -> f64 {
+            let x = r * r * s2;
+            let (k, dk) = self.radial(x);
+            1.0 - k - 2.0 * x * dk
+        }
+    }
+
+    /// The distortion inverse (series start, Halley steps, residual test) lands on the
+    /// root of ρ(1 − K(ρ)) = ρ' to 10⁻¹¹ of the radius, from the centre to 90 % of the
+    /// fold or 1.5 times the image corner's radius, for barrel and pincushion models;
+    /// beyond the fold there is none.
+    #[test]
+    fn distort_matches_bisection_to_the_fold() {
+        let q = |k1: f64, k2: f64, k3: f64| RadialParams {
+            f: 684.2,
+            cx: 322.0,
+            cy: 236.5,
+            k1,
+            k2,
+            k3,
+        };
+        for c in [
+            truth(),
+            RadialCamera::from_params(686.2, 319.5, 239.5, &q(-4e-7, 1e-13, 0.0)),
+            RadialCamera::from_params(686.2, 319.5, 239.5, &q(1.5e-6, 0.0, 0.0)),
+        ] {
+            let s2 = 1.0 / (c.f0 * c.f0);
+            let ideal = |r: f64| r * (1.0 - c.radial(r * r * s2).0);
+            // the fold: where the ideal radius stops growing (or 2000 px)
+            let mut fold = 1.0;
+            while fold < 2000.0 && c.slope(fold + 1.0, s2) > 1e-3 {
+                fold += 1.0;
+            }
+            let top = (0.9 * fold).min(600.0);
+            for i in 0..=200 {
+                let r_true = top * i as f64 / 200.0;
+                let t = ideal(r_true);
+                // bisection on the monotone branch
+                let (mut lo, mut hi) = (0.0, fold + 1.0);
+                for _ in 0..200 {
+                    let mid = 0.5 * (lo + hi);
+                    if ideal(mid) < t { lo = mid } else { hi = mid }
+                }
+                let m = Vector2::new(0.6, -0.8) * t;
+                let d = c.distort(&m, s2).expect("inside the fold");
+                let want = Vector2::new(0.6, -0.8) * (0.5 * (lo + hi));
+                assert!(
+                    (d.w - want).norm() <= 1e-11 * t.max(1.0),
+                    "r {r_true}: {} vs {want}",
+                    d.w
+                );
+                assert!((d.rho2 - d.w.norm_squared() * s2).abs() <= 1e-12 * (1.0 + d.rho2));
+            }
+            if fold < 2000.0 {
+                let beyond = Vector2::new(0.6, -0.8) * (1.01 * ideal(fold + 1.0));
+                assert!(c.distort(&beyond, s2).is_none());
+            }
         }
     }
 

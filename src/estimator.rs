@@ -124,6 +124,8 @@ struct Scratch {
     gram: Gram,
     /// RᵀR of the pre-epoch factor (a pass only shifts z, which leaves it as it is).
     info: Information,
+    /// Paper mode: the pass's SRE rows' Gram matrix over their own columns.
+    sre_gram: SreGram,
     /// Measurements in `gram`.
     merged: usize,
 }
@@ -169,6 +171,7 @@ impl<C: CameraModel> Estimator<C> {
             curvature: buffer(None),
             gram: Gram::zeros(),
             info: Information::zeros(),
+            sre_gram: SreGram::default(),
             merged: 0,
         });
         Estimator {
@@ -703,6 +706,7 @@ impl<C: CameraModel> Estimator<C> {
         );
         let gate = self.gate(2);
         let (cp, cc) = (pose(n - 2), pose(n - 1));
+        self.scratch.sre_gram.clear();
         for i in 0..rows.len() {
             if let Some(e) = self.scratch.status[i] {
                 st.rejected[e as usize] += 1;
@@ -716,12 +720,14 @@ impl<C: CameraModel> Estimator<C> {
             }
             st.cost += self.scratch.chi2[i];
             let sc = &mut *self.scratch;
-            add_sre_rows(&mut sc.gram, &sc.sre[i], cp, cc, prev.fixed);
+            sc.sre_gram.push(&sc.sre[i]);
             sc.merged += 1;
             st.accepted += 1;
             st.chi2 += sc.chi2[i];
             st.dof += 2;
         }
+        let sc = &mut *self.scratch;
+        sc.sre_gram.add_to(&mut sc.gram, cp, cc, prev.fixed);
         st
     }
 }
@@ -750,36 +756,98 @@ fn update_gate_scale(scale: &mut f64, rescaled: &mut bool, ratio: &mut [f64], fi
     }
 }
 
-/// Add the Gram matrix of one correspondence's two SRE rows (local columns: pose k−1 at
-/// `cp`, pose k at `cc`, the calibration, the right-hand side, as [`crate::sre`] lays
-/// them out; cost ‖J·δ + h‖²) to `gram` (upper triangle); the datum pose has no columns.
-fn add_sre_rows(
-    gram: &mut Gram,
-    src: &SMatrix<f64, 2, { LOCAL + 1 }>,
-    cp: usize,
-    cc: usize,
-    prev_fixed: bool,
-) {
-    let r0: [f64; LOCAL + 1] = core::array::from_fn(|l| src[(0, l)]);
-    let r1: [f64; LOCAL + 1] = core::array::from_fn(|l| src[(1, l)]);
-    // (first local column, first global column, length): runs of consecutive columns
-    let all = [(0, cp, 6), (6, cc, 6), (12, CALIB, LOCAL + 1 - 12)];
-    let runs = &all[if prev_fixed { 1 } else { 0 }..];
-    debug_assert_eq!(CALIB + LOCAL - 12, N);
-    let g = gram.as_mut_slice();
-    for &(lb0, gb0, nb) in runs {
-        for k in 0..nb {
-            let (lb, gb) = (lb0 + k, gb0 + k);
-            let col = &mut g[gb * NA..gb * NA + NA];
-            let (x, y) = (r0[lb], r1[lb]);
-            for &(la0, ga0, na) in runs.iter().take_while(|r| r.0 <= lb) {
-                let n = na.min(lb + 1 - la0);
-                for ((t, p), q) in col[ga0..ga0 + n]
+/// Correspondences accumulated per [`SreGram::push`] batch.
+const SRE_BATCH: usize = 4;
+const SRE_COLS: usize = LOCAL + 1;
+
+/// The Gram matrix of a pass's SRE rows (cost ‖J·δ + h‖²) over their local columns (pose
+/// k−1, pose k, the calibration, the right-hand side, as [`crate::sre`] lays them out).
+/// Every correspondence of an epoch touches the same columns, so the rows are summed
+/// densely there, SRE_BATCH correspondences per sweep over the accumulator (one load
+/// and store of it per batch rather than per row pair, contiguous and SIMD-friendly),
+/// and scattered into the pass's Gram matrix once.
+struct SreGram {
+    /// Upper triangle, by column: `g[b][a]` for a ≤ b.
+    g: [[f64; SRE_COLS]; SRE_COLS],
+    batch: [[f64; SRE_COLS]; 2 * SRE_BATCH],
+    n: usize,
+}
+
+impl Default for SreGram {
+    fn default() -> Self {
+        SreGram {
+            g: [[0.0; SRE_COLS]; SRE_COLS],
+            batch: [[0.0; SRE_COLS]; 2 * SRE_BATCH],
+            n: 0,
+        }
+    }
+}
+
+impl SreGram {
+    fn clear(&mut self) {
+        self.g = [[0.0; SRE_COLS]; SRE_COLS];
+        self.n = 0;
+    }
+
+    fn push(&mut self, rows: &SMatrix<f64, 2, SRE_COLS>) {
+        for k in 0..2 {
+            for (l, x) in self.batch[2 * self.n + k].iter_mut().enumerate() {
+                *x = rows[(k, l)];
+            }
+        }
+        self.n += 1;
+        if self.n == SRE_BATCH {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        // a partial batch is completed with zero rows
+        for r in &mut self.batch[2 * self.n..] {
+            *r = [0.0; SRE_COLS];
+        }
+        let rows = &self.batch;
+        for (b, col) in self.g.iter_mut().enumerate() {
+            let x: [f64; 2 * SRE_BATCH] = core::array::from_fn(|r| rows[r][b]);
+            for (a, t) in col[..=b].iter_mut().enumerate() {
+                let mut s = *t;
+                for r in 0..2 * SRE_BATCH {
+                    s += rows[r][a] * x[r];
+                }
+                *t = s;
+            }
+        }
+        self.n = 0;
+    }
+
+    /// Add the accumulated Gram matrix to `gram` (upper triangle), pose k−1 at `cp`,
+    /// pose k at `cc`; the datum pose has no columns.
+    fn add_to(&mut self, gram: &mut Gram, cp: usize, cc: usize, prev_fixed: bool) {
+        if self.n > 0 {
+            self.flush();
+        }
+        debug_assert_eq!(CALIB + LOCAL - 12, N);
+        let global = |l: usize| match l {
+            0..6 => cp + l,
+            6..12 => cc + l - 6,
+            _ => CALIB + l - 12,
+        };
+        let first = if prev_fixed { 6 } else { 0 };
+        let g = gram.as_mut_slice();
+        for b in first..SRE_COLS {
+            let gb = global(b);
+            // local columns map to ascending global ones in three runs
+            for (r0, r1) in [(0, 6), (6, 12), (12, SRE_COLS)] {
+                let (r0, r1) = (r0.max(first), r1.min(b + 1));
+                if r0 >= r1 {
+                    continue;
+                }
+                let ga = global(r0);
+                for (t, x) in g[gb * NA + ga..gb * NA + ga + r1 - r0]
                     .iter_mut()
-                    .zip(&r0[la0..la0 + n])
-                    .zip(&r1[la0..la0 + n])
+                    .zip(&self.g[b][r0..r1])
                 {
-                    *t += p * x + q * y;
+                    *t += x;
                 }
             }
         }
@@ -790,32 +858,39 @@ fn add_sre_rows(
 mod tests {
     use super::*;
 
-    /// The run-by-run Gram matrix of two SRE rows is that of the rows laid out densely.
+    /// The batched Gram matrix of SRE rows is that of the rows laid out densely (with a
+    /// partial last batch, with and without the datum pose), to rounding.
     #[test]
     fn sre_rows_gram_matches_dense() {
-        let src = SMatrix::<f64, 2, { LOCAL + 1 }>::from_fn(|i, j| {
-            ((i * 31 + j * 7) as f64 * 0.37).sin()
-        });
         for prev_fixed in [false, true] {
             let (cp, cc) = (pose(3), pose(4));
-            let mut dense = SMatrix::<f64, 2, NA>::zeros();
-            for k in 0..2 {
-                for l in 0..=LOCAL {
-                    let c = match l {
-                        0..6 if prev_fixed => continue,
-                        0..6 => cp + l,
-                        6..12 => cc + l - 6,
-                        _ => CALIB + l - 12,
-                    };
-                    dense[(k, c)] = src[(k, l)];
+            let mut want = SMatrix::<f64, NA, NA>::zeros();
+            let mut acc = SreGram::default();
+            acc.clear();
+            for c in 0..(3 * SRE_BATCH + 1) {
+                let src = SMatrix::<f64, 2, { LOCAL + 1 }>::from_fn(|i, j| {
+                    ((i * 31 + j * 7 + c * 13) as f64 * 0.37).sin()
+                });
+                let mut dense = SMatrix::<f64, 2, NA>::zeros();
+                for k in 0..2 {
+                    for l in 0..=LOCAL {
+                        let c = match l {
+                            0..6 if prev_fixed => continue,
+                            0..6 => cp + l,
+                            6..12 => cc + l - 6,
+                            _ => CALIB + l - 12,
+                        };
+                        dense[(k, c)] = src[(k, l)];
+                    }
                 }
+                want += dense.transpose() * dense;
+                acc.push(&src);
             }
-            let want = dense.transpose() * dense;
             let mut g = Gram::zeros();
-            add_sre_rows(&mut g, &src, cp, cc, prev_fixed);
+            acc.add_to(&mut g, cp, cc, prev_fixed);
             for j in 0..NA {
                 for i in 0..=j {
-                    assert!((g[(i, j)] - want[(i, j)]).abs() < 1e-14, "{i} {j}");
+                    assert!((g[(i, j)] - want[(i, j)]).abs() < 1e-13, "{i} {j}");
                 }
             }
         }

@@ -8,7 +8,7 @@ use crate::dataset::Row;
 use crate::pose::Pose;
 use crate::reprojection::{Geometry, triangulate};
 use crate::so3::{exp, orthonormalize, skew};
-use nalgebra::{Matrix6, SMatrix, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix6, Vector2, Vector3, Vector6};
 
 /// Constant-velocity prediction of the pose after `b` given `a` before it.
 pub fn predict(a: &Pose, b: &Pose) -> Pose {
@@ -52,22 +52,21 @@ pub fn solve_pose<C: CameraModel>(
     // Huber threshold: generous at first (the calibration may still be far off)
     let mut huber = 50.0 * sigma;
     for _ in 0..10 {
-        let (mut h, mut g, mut used) = (Matrix6::zeros(), Vector6::zeros(), 0);
+        let (mut h, mut g, mut used) = ([[0.0; 6]; 6], Vector6::zeros(), 0);
+        let rt_pose = pose.rot.transpose();
+        let rt = cal.rot_rl.transpose();
+        // ∂x_c/∂X is the same for every point: form it once per iteration
+        let jx = [-rt_pose, -rt * rt_pose];
         for (r, p) in rows.iter().zip(points[..n].iter()) {
             if !p.x.is_finite() {
                 continue;
             }
-            let y = pose.rot.transpose() * (p - pose.pos);
-            for cam in 0..2 {
-                let (xc, jth, jx) = if cam == 0 {
-                    (y, skew(&y), -pose.rot.transpose())
+            let y = rt_pose * (p - pose.pos);
+            for (cam, jx) in jx.iter().enumerate() {
+                let (xc, jth) = if cam == 0 {
+                    (y, skew(&y))
                 } else {
-                    let rt = cal.rot_rl.transpose();
-                    (
-                        rt * (y - cal.baseline),
-                        rt * skew(&y),
-                        -rt * pose.rot.transpose(),
-                    )
+                    (rt * (y - cal.baseline), rt * skew(&y))
                 };
                 let c = if cam == 0 { &cal.left } else { &cal.right };
                 let Some((px, jp)) = c.project_point(&xc) else {
@@ -77,19 +76,27 @@ pub fn solve_pose<C: CameraModel>(
                 if !e.iter().all(|x| x.is_finite()) {
                     continue; // a bad pixel must not poison the whole epoch's solve
                 }
-                let mut j = SMatrix::<f64, 2, 6>::zeros();
-                j.fixed_view_mut::<2, 3>(0, 0).copy_from(&(jp * jth));
-                j.fixed_view_mut::<2, 3>(0, 3).copy_from(&(jp * jx));
+                let (a, b) = (jp * jth, jp * jx);
+                let j: [[f64; 6]; 2] = core::array::from_fn(|k| {
+                    core::array::from_fn(|c| if c < 3 { a[(k, c)] } else { b[(k, c - 3)] })
+                });
                 let w = if e.norm() > huber {
                     huber / e.norm()
                 } else {
                     1.0
                 };
-                h += j.transpose() * j * w;
-                g += j.transpose() * e * w;
+                // the upper triangle only: the system is symmetric
+                for q in 0..6 {
+                    let (x, y) = (j[0][q] * w, j[1][q] * w);
+                    for p in 0..=q {
+                        h[p][q] += j[0][p] * x + j[1][p] * y;
+                    }
+                    g[q] += x * e.x + y * e.y;
+                }
                 used += 1;
             }
         }
+        let h = Matrix6::from_fn(|p, q| h[p.min(q)][p.max(q)]);
         if used < 20 {
             return None;
         }

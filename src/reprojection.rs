@@ -66,6 +66,46 @@ fn camera<C: CameraModel>(cal: &StereoCalibration<C>, cam: usize) -> &C {
     if cam == 0 { &cal.left } else { &cal.right }
 }
 
+/// Cholesky factor L (lower, row by row: l00, l10, l11, l20, l21, l22) of a symmetric
+/// 3 × 3 matrix; `None` unless positive definite. Triangulation factors one per
+/// iteration and track: in closed form, not through the general routine.
+#[inline(always)]
+fn cholesky3(a: &Matrix3<f64>) -> Option<[f64; 6]> {
+    let l00 = a[(0, 0)].sqrt();
+    let l10 = a[(1, 0)] / l00;
+    let l20 = a[(2, 0)] / l00;
+    let d1 = a[(1, 1)] - l10 * l10;
+    let l11 = d1.sqrt();
+    let l21 = (a[(2, 1)] - l20 * l10) / l11;
+    let d2 = a[(2, 2)] - l20 * l20 - l21 * l21;
+    let l22 = d2.sqrt();
+    (a[(0, 0)] > 0.0 && d1 > 0.0 && d2 > 0.0).then_some([l00, l10, l11, l20, l21, l22])
+}
+
+/// x with L·Lᵀ·x = b for the factor of [`cholesky3`].
+#[inline(always)]
+fn solve3(l: &[f64; 6], b: &Vector3<f64>) -> Vector3<f64> {
+    let [l00, l10, l11, l20, l21, l22] = *l;
+    let y0 = b.x / l00;
+    let y1 = (b.y - l10 * y0) / l11;
+    let y2 = (b.z - l20 * y0 - l21 * y1) / l22;
+    let x2 = y2 / l22;
+    let x1 = (y1 - l21 * x2) / l11;
+    let x0 = (y0 - l10 * x1 - l20 * x2) / l00;
+    Vector3::new(x0, x1, x2)
+}
+
+/// tr((L·Lᵀ)⁻¹) = ‖L⁻¹‖²_F for the factor of [`cholesky3`].
+#[inline(always)]
+fn inverse_trace3(l: &[f64; 6]) -> f64 {
+    let [l00, l10, l11, l20, l21, l22] = *l;
+    let (i00, i11, i22) = (1.0 / l00, 1.0 / l11, 1.0 / l22);
+    let i10 = -l10 * i00 * i11;
+    let i21 = -l21 * i11 * i22;
+    let i20 = -(l20 * i00 + l21 * i10) * i22;
+    i00 * i00 + i11 * i11 + i22 * i22 + i10 * i10 + i21 * i21 + i20 * i20
+}
+
 /// Triangulated point (n') and its reprojection χ² (whitened with `sigma` px).
 pub fn triangulate<C: CameraModel>(
     cal: &StereoCalibration<C>,
@@ -103,7 +143,7 @@ pub fn triangulate_from<C: CameraModel>(
     let all = &all[..obs.len()];
     for (o, vs) in obs.iter().zip(all) {
         for (cam, v) in vs.iter().enumerate() {
-            let d = (v.rot * camera(cal, cam).unproject(&pixel(o, cam)).ray).normalize();
+            let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
             let p = Matrix3::identity() - d * d.transpose();
             a += p;
             b += p * v.centre;
@@ -122,7 +162,7 @@ pub fn triangulate_from<C: CameraModel>(
     }
     let mut point = match start {
         Some(p) => *p,
-        None => a.cholesky().ok_or(Reject::Triangulation)?.solve(&b),
+        None => solve3(&cholesky3(&a).ok_or(Reject::Triangulation)?, &b),
     };
     let mut chi2 = 0.0;
     for iter in 0..8 {
@@ -144,17 +184,17 @@ pub fn triangulate_from<C: CameraModel>(
                 chi2 += e.norm_squared();
             }
         }
-        let hc = h.cholesky().ok_or(Reject::Triangulation)?;
+        let hc = cholesky3(&h).ok_or(Reject::Triangulation)?;
         if iter == 0 || iter == 7 {
             // poorly determined point: its largest 1σ against its range
             // the trace bounds the largest eigenvalue: cheap and conservative
-            let worst = (hc.inverse().trace() * sigma * sigma).sqrt();
+            let worst = (inverse_trace3(&hc) * sigma * sigma).sqrt();
             let range = (point - poses[0].pos).norm();
             if !(worst < geo.max_rel_sigma * range) {
                 return Err(Reject::Triangulation);
             }
         }
-        let step = hc.solve(&g);
+        let step = solve3(&hc, &g);
         point += step;
         if !point.iter().all(|x| x.is_finite()) {
             return Err(Reject::Triangulation);
@@ -293,122 +333,147 @@ pub fn project_out(
     (out, chi2)
 }
 
-/// Most columns one view's rows touch: its pose, its camera, the stereo parameters and
-/// the right-hand side.
-const VIEW_COLS: usize = POSE_DIM + NI + 5 + 1;
+/// Columns from the right camera's intrinsics to the right-hand side: a right view's
+/// rows touch all of them (intrinsics, baseline, stereo rotation, residual) and nothing
+/// else of the calibration.
+const RIGHT_COLS: usize = NA - RIGHT;
+const _: () = assert!(
+    RIGHT == LEFT + NI && BASELINE == RIGHT + NI && ROT_RL == BASELINE + 2 && N == ROT_RL + 3
+);
 
-/// One view's two whitened rows over the (global, ascending) columns they touch, and
-/// their point Jacobian.
+/// One epoch's four whitened rows (the left camera's two, then the right's) by the
+/// column blocks they touch, and their point Jacobian (unwhitened): fixed-size blocks, so
+/// that their products with each other unroll instead of walking column lists.
 #[derive(Clone, Copy)]
-struct ViewRows {
-    n: usize,
-    col: [usize; VIEW_COLS],
-    j: [[f64; VIEW_COLS]; 2],
-    hp: SMatrix<f64, 2, 3>,
+struct EpochRows {
+    /// Over the epoch's pose (δθ, δX).
+    pose: [[f64; POSE_DIM]; 4],
+    /// The left rows over the left intrinsics, and their residuals.
+    left: [[f64; NI]; 2],
+    e: [f64; 2],
+    /// The right rows over `RIGHT..NA`.
+    right: [[f64; RIGHT_COLS]; 2],
+    hp: [[f64; 3]; 4],
 }
 
-impl ViewRows {
-    const EMPTY: ViewRows = ViewRows {
-        n: 0,
-        col: [0; VIEW_COLS],
-        j: [[0.0; VIEW_COLS]; 2],
-        hp: SMatrix::<f64, 2, 3>::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+impl EpochRows {
+    const ZERO: EpochRows = EpochRows {
+        pose: [[0.0; POSE_DIM]; 4],
+        left: [[0.0; NI]; 2],
+        e: [0.0; 2],
+        right: [[0.0; RIGHT_COLS]; 2],
+        hp: [[0.0; 3]; 4],
     };
 
+    /// The rows of both views of `pose` at `point`, whitened by `s` = 1/σ.
     #[inline(always)]
-    fn push<const K: usize>(&mut self, first: usize, block: &SMatrix<f64, 2, K>, s: f64) {
-        for k in 0..K {
-            self.col[self.n] = first + k;
-            self.j[0][self.n] = block[(0, k)] * s;
-            self.j[1][self.n] = block[(1, k)] * s;
-            self.n += 1;
-        }
-    }
-}
-
-/// Add the Gram matrix of a view's two rows to `g` (upper triangle, column-major). Its
-/// columns come in a few runs of consecutive global columns (pose, camera, stereo,
-/// right-hand side): each column of the product is updated run by run, contiguously.
-#[inline(always)]
-fn add_view_gram(g: &mut [f64], v: &ViewRows) {
-    // runs as (first entry, length)
-    let mut runs = [(0usize, 0usize); VIEW_COLS];
-    let mut nr = 0;
-    for k in 0..v.n {
-        if nr > 0 && v.col[runs[nr - 1].0] + runs[nr - 1].1 == v.col[k] {
-            runs[nr - 1].1 += 1;
-        } else {
-            runs[nr] = (k, 1);
-            nr += 1;
-        }
-    }
-    let (j0, j1) = (&v.j[0][..v.n], &v.j[1][..v.n]);
-    for b in 0..v.n {
-        let col = &mut g[v.col[b] * NA..v.col[b] * NA + NA];
-        let (x, y) = (j0[b], j1[b]);
-        for &(k0, len) in &runs[..nr] {
-            if k0 > b {
-                break;
-            }
-            let k1 = (k0 + len).min(b + 1);
-            let g0 = v.col[k0];
-            for ((t, p), q) in col[g0..g0 + k1 - k0]
-                .iter_mut()
-                .zip(&j0[k0..k1])
-                .zip(&j1[k0..k1])
-            {
-                *t += p * x + q * y;
-            }
-        }
-    }
-}
-
-/// The rows of one view (camera `cam` at `pose`, whose columns start at `pc`, none if
-/// `fixed`) at `point` into `v`, whitened by `s` = 1/σ.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn view_rows<C: CameraModel>(
-    cal: &StereoCalibration<C>,
-    pose: &Pose,
-    o: &[f64; 4],
-    point: &Vector3<f64>,
-    cam: usize,
-    pc: Option<usize>,
-    s: f64,
-    v: &mut ViewRows,
-) -> Result<(), Reject> {
-    let rt_pose = pose.rot.transpose();
-    let y = rt_pose * (point - pose.pos);
-    let (xc, dxc_dth, dxc_dp) = if cam == 0 {
-        (y, skew(&y), rt_pose)
-    } else {
+    fn new<C: CameraModel>(
+        cal: &StereoCalibration<C>,
+        pose: &Pose,
+        o: &[f64; 4],
+        point: &Vector3<f64>,
+        s: f64,
+    ) -> Result<EpochRows, Reject> {
+        let rt_pose = pose.rot.transpose();
+        let y = rt_pose * (point - pose.pos);
+        let sy = skew(&y);
+        let pl = cal.left.project(&y).ok_or(Reject::Depth)?;
         let rt = cal.rot_rl.transpose();
-        (rt * (y - cal.baseline), rt * skew(&y), rt * rt_pose)
-    };
-    let pr = camera(cal, cam).project(&xc).ok_or(Reject::Depth)?;
-    let e = pixel(o, cam) - pr.pixel;
-    let jp = pr.d_point;
-    v.n = 0;
-    v.hp = jp * dxc_dp;
-    if let Some(pc) = pc {
-        v.push(pc, &(jp * dxc_dth), s);
-        v.push(pc + 3, &(-v.hp), s);
+        let xr = rt * (y - cal.baseline);
+        let pr = cal.right.project(&xr).ok_or(Reject::Depth)?;
+        let (el, er) = (pixel(o, 0) - pl.pixel, pixel(o, 1) - pr.pixel);
+        // the right camera's point Jacobian w.r.t. the left camera frame
+        let jr = pr.d_point * rt;
+        let (th_l, th_r) = (pl.d_point * sy, jr * sy);
+        let (hp_l, hp_r) = (pl.d_point * rt_pose, jr * rt_pose);
+        let rot = pr.d_point * skew(&xr);
+        let mut r = EpochRows::ZERO;
+        for k in 0..2 {
+            for c in 0..3 {
+                r.pose[k][c] = th_l[(k, c)] * s;
+                r.pose[k][c + 3] = -hp_l[(k, c)] * s;
+                r.pose[k + 2][c] = th_r[(k, c)] * s;
+                r.pose[k + 2][c + 3] = -hp_r[(k, c)] * s;
+                r.hp[k][c] = hp_l[(k, c)];
+                r.hp[k + 2][c] = hp_r[(k, c)];
+            }
+            for c in 0..NI {
+                r.left[k][c] = pl.d_param[(k, c)] * s;
+                r.right[k][c] = pr.d_param[(k, c)] * s;
+            }
+            let q = &mut r.right[k];
+            q[BASELINE - RIGHT] = -jr[(k, 1)] * s;
+            q[BASELINE - RIGHT + 1] = -jr[(k, 2)] * s;
+            for c in 0..3 {
+                q[ROT_RL - RIGHT + c] = rot[(k, c)] * s;
+            }
+            q[N - RIGHT] = er[k] * s;
+            r.e[k] = el[k] * s;
+        }
+        Ok(r)
     }
-    v.push(if cam == 0 { LEFT } else { RIGHT }, &pr.d_param, s);
-    if cam == 1 {
-        let db = -jp * cal.rot_rl.transpose();
-        v.push::<2>(BASELINE, &db.fixed_columns::<2>(1).into(), s);
-        v.push(ROT_RL, &(jp * skew(&xc)), s);
+
+    /// Add the rows' Gram matrix blocks that involve the pose (columns from `pc`) to `g`.
+    #[inline(always)]
+    fn add_pose_gram(&self, g: &mut [f64], pc: usize) {
+        let p = &self.pose;
+        for b in 0..POSE_DIM {
+            let col = &mut g[(pc + b) * NA + pc..][..=b];
+            for (a, t) in col.iter_mut().enumerate() {
+                *t += p[0][a] * p[0][b] + p[1][a] * p[1][b] + p[2][a] * p[2][b] + p[3][a] * p[3][b];
+            }
+        }
+        for c in 0..NI {
+            let (x, y) = (self.left[0][c], self.left[1][c]);
+            let col = &mut g[(LEFT + c) * NA + pc..][..POSE_DIM];
+            for (a, t) in col.iter_mut().enumerate() {
+                *t += p[0][a] * x + p[1][a] * y;
+            }
+        }
+        for c in 0..RIGHT_COLS {
+            let (x, y) = (self.right[0][c], self.right[1][c]);
+            let col = &mut g[(RIGHT + c) * NA + pc..][..POSE_DIM];
+            for (a, t) in col.iter_mut().enumerate() {
+                *t += p[2][a] * x + p[3][a] * y;
+            }
+        }
+        let (x, y) = (self.e[0], self.e[1]);
+        let col = &mut g[N * NA + pc..][..POSE_DIM];
+        for (a, t) in col.iter_mut().enumerate() {
+            *t += p[0][a] * x + p[1][a] * y;
+        }
     }
-    v.push::<1>(N, &SMatrix::<f64, 2, 1>::new(e.x, e.y), s);
-    Ok(())
+
+    /// Add the rows' Gram matrix blocks within the calibration and right-hand side.
+    #[inline(always)]
+    fn add_calib_gram(&self, g: &mut [f64]) {
+        let (l, q) = (&self.left, &self.right);
+        for c in 0..NI {
+            let col = &mut g[(LEFT + c) * NA + LEFT..][..=c];
+            for (a, t) in col.iter_mut().enumerate() {
+                *t += l[0][a] * l[0][c] + l[1][a] * l[1][c];
+            }
+        }
+        let (x, y) = (self.e[0], self.e[1]);
+        let col = &mut g[N * NA + LEFT..][..NI];
+        for (a, t) in col.iter_mut().enumerate() {
+            *t += l[0][a] * x + l[1][a] * y;
+        }
+        g[N * NA + N] += x * x + y * y;
+        for c in 0..RIGHT_COLS {
+            let col = &mut g[(RIGHT + c) * NA + RIGHT..][..=c];
+            for (a, t) in col.iter_mut().enumerate() {
+                *t += q[0][a] * q[0][c] + q[1][a] * q[1][c];
+            }
+        }
+    }
 }
 
 /// The information of a track with its point projected out, added to `gram` (upper
 /// triangle; cost ‖H·δ − e‖² as for [`residuals`]): the Schur complement
 /// HₓᵀHₓ − HₓᵀH_P (H_PᵀH_P)⁻¹ H_PᵀHₓ of the whitened rows, which is the Gram matrix of
 /// the 4m − 3 rows [`project_out`] leaves (NNᵀ = I − H_P(H_PᵀH_P)⁻¹H_Pᵀ for the left null
-/// space N), formed from each view's few non-zero columns instead of dense rows.
+/// space N), formed from each epoch's few non-zero blocks instead of dense rows.
 /// Returns the χ² of those rows. `gram` is untouched on an error.
 pub fn add_track_information<C: CameraModel>(
     cal: &StereoCalibration<C>,
@@ -421,14 +486,14 @@ pub fn add_track_information<C: CameraModel>(
 ) -> Result<f64, Reject> {
     let m = obs.len();
     let s = 1.0 / sigma;
-    let mut views = [ViewRows::EMPTY; 2 * WINDOW];
+    let mut rows = [EpochRows::ZERO; WINDOW];
     // the track's columns as runs of consecutive columns: its free poses, then the
     // calibration with the right-hand side
     let mut runs = [(0usize, 0usize); WINDOW + 1];
     let mut nr = 0;
     for (j, o) in obs.iter().enumerate() {
-        let pc = (!cols.fixed[j]).then_some(cols.pose0 + POSE_DIM * j);
-        if let Some(pc) = pc {
+        if !cols.fixed[j] {
+            let pc = cols.pose0 + POSE_DIM * j;
             if nr > 0 && runs[nr - 1].1 == pc {
                 runs[nr - 1].1 += POSE_DIM;
             } else {
@@ -436,60 +501,63 @@ pub fn add_track_information<C: CameraModel>(
                 nr += 1;
             }
         }
-        for cam in 0..2 {
-            view_rows(
-                cal,
-                &poses[j],
-                o,
-                point,
-                cam,
-                pc,
-                s,
-                &mut views[2 * j + cam],
-            )?;
-        }
+        rows[j] = EpochRows::new(cal, &poses[j], o, point, s)?;
     }
     runs[nr] = (CALIB, NA);
     let runs = &runs[..=nr];
-    let views = &views[..2 * m];
-    // H_PᵀH_P and HᵀH_P by column (unwhitened H_P: the projector does not depend on its
-    // scale)
-    let mut a = Matrix3::zeros();
-    let mut c = [[0.0; NA]; 3];
-    for v in views {
-        a += v.hp.transpose() * v.hp;
-        for k in 0..v.n {
-            let (j0, j1, g) = (v.j[0][k], v.j[1][k], v.col[k]);
-            for (p, cp) in c.iter_mut().enumerate() {
-                cp[g] += v.hp[(0, p)] * j0 + v.hp[(1, p)] * j1;
+    let rows = &rows[..m];
+    // H_PᵀH_P, and HᵀH_P by global column (unwhitened H_P: the projector does not depend
+    // on its scale), turned into W = HᵀH_P·L⁻ᵀ in place below
+    let mut a = Matrix3::<f64>::zeros();
+    let mut w = [[0.0; NA]; 3];
+    let mut ee = 0.0;
+    for (j, r) in rows.iter().enumerate() {
+        for h in &r.hp {
+            for p in 0..3 {
+                for q in 0..3 {
+                    a[(p, q)] += h[p] * h[q];
+                }
             }
         }
+        for (t, wt) in w.iter_mut().enumerate() {
+            let hp = |k: usize| r.hp[k][t];
+            if !cols.fixed[j] {
+                let pc = cols.pose0 + POSE_DIM * j;
+                for (c, x) in wt[pc..pc + POSE_DIM].iter_mut().enumerate() {
+                    *x = (0..4).map(|k| r.pose[k][c] * hp(k)).sum();
+                }
+            }
+            for (c, x) in wt[LEFT..LEFT + NI].iter_mut().enumerate() {
+                *x += r.left[0][c] * hp(0) + r.left[1][c] * hp(1);
+            }
+            for (c, x) in wt[RIGHT..NA].iter_mut().enumerate() {
+                *x += r.right[0][c] * hp(2) + r.right[1][c] * hp(3);
+            }
+            wt[N] += r.e[0] * hp(0) + r.e[1] * hp(1);
+        }
+        ee += r.e[0] * r.e[0] + r.e[1] * r.e[1];
+        ee += r.right[0][N - RIGHT].powi(2) + r.right[1][N - RIGHT].powi(2);
     }
-    let l = a.cholesky().ok_or(Reject::Triangulation)?.l();
-    // W = C·L⁻ᵀ (forward substitution, column by column of W): the correction is W·Wᵀ
-    let [c0, c1, c2] = &c;
-    let mut w = [[0.0; NA]; 3];
+    let [l00, l10, l11, l20, l21, l22] = cholesky3(&a).ok_or(Reject::Triangulation)?;
+    // forward substitution, column by column of W: the correction is W·Wᵀ
+    let [w0, w1, w2] = &mut w;
     for &(r0, r1) in runs {
         for g in r0..r1 {
-            let w0 = c0[g] / l[(0, 0)];
-            let w1 = (c1[g] - l[(1, 0)] * w0) / l[(1, 1)];
-            w[0][g] = w0;
-            w[1][g] = w1;
-            w[2][g] = (c2[g] - l[(2, 0)] * w0 - l[(2, 1)] * w1) / l[(2, 2)];
+            w0[g] /= l00;
+            w1[g] = (w1[g] - l10 * w0[g]) / l11;
+            w2[g] = (w2[g] - l20 * w0[g] - l21 * w1[g]) / l22;
         }
     }
-    let mut ee = 0.0;
-    for v in views {
-        let (e0, e1) = (v.j[0][v.n - 1], v.j[1][v.n - 1]);
-        ee += e0 * e0 + e1 * e1;
-    }
-    let chi2 = ee - (w[0][N] * w[0][N] + w[1][N] * w[1][N] + w[2][N] * w[2][N]);
+    let chi2 = ee - (w0[N] * w0[N] + w1[N] * w1[N] + w2[N] * w2[N]);
     if !chi2.is_finite() {
         return Err(Reject::Triangulation);
     }
     let g = gram.as_mut_slice();
-    for v in views {
-        add_view_gram(g, v);
+    for (j, r) in rows.iter().enumerate() {
+        if !cols.fixed[j] {
+            r.add_pose_gram(g, cols.pose0 + POSE_DIM * j);
+        }
+        r.add_calib_gram(g);
     }
     let [w0, w1, w2] = &w;
     for &(b0, b1) in runs {
@@ -510,4 +578,37 @@ pub fn add_track_information<C: CameraModel>(
         }
     }
     Ok(chi2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The closed-form 3 × 3 Cholesky, solve and trace of the inverse agree with the
+    /// general routines to rounding, and refuse what is not positive definite.
+    #[test]
+    fn cholesky3_matches_nalgebra() {
+        for k in 0..50 {
+            let t = k as f64;
+            let b = Matrix3::from_fn(|i, j| {
+                ((i * 3 + j) as f64 * 0.7 + t).sin() * 10f64.powi(j as i32 - 1)
+            });
+            let a = b.transpose() * b + Matrix3::identity() * 1e-3;
+            let rhs = Vector3::new(t.cos(), 1.0, -2.0 * t.sin());
+            let l = cholesky3(&a).unwrap();
+            let ch = a.cholesky().unwrap();
+            let (x, want) = (solve3(&l, &rhs), ch.solve(&rhs));
+            assert!(
+                (x - want).norm() <= 1e-10 * want.norm(),
+                "{k}: {x} vs {want}"
+            );
+            let tr = ch.inverse().trace();
+            assert!((inverse_trace3(&l) - tr).abs() <= 1e-10 * tr, "{k}");
+        }
+        let mut a = Matrix3::identity();
+        a[(2, 2)] = -1.0;
+        assert!(cholesky3(&a).is_none());
+        a[(2, 2)] = f64::NAN;
+        assert!(cholesky3(&a).is_none());
+    }
 }

@@ -173,6 +173,7 @@ struct ViewJ {
 }
 
 /// The four views, in the order L_k−1, R_k−1, L_k, R_k.
+#[inline(always)]
 fn views_sparse<C: CameraModel>(
     cal: &StereoCalibration<C>,
     prev: &Pose,
@@ -180,50 +181,64 @@ fn views_sparse<C: CameraModel>(
     zcur: &[f64; 4],
     zprev: &[f64; 4],
 ) -> [ViewJ; 4] {
-    core::array::from_fn(|v| {
-        let (pose, pc, z, zc) = if v < 2 {
-            (prev, P_PREV, zprev, 4)
-        } else {
-            (cur, P_CUR, zcur, 0)
-        };
-        let right = v % 2 == 1;
-        let cam = if right { &cal.right } else { &cal.left };
-        let k = if right { 2 } else { 0 };
-        let un = cam.unproject(&Vector2::new(z[k], z[k + 1]));
-        let c_cam: Matrix3<f64> = if right {
-            pose.rot * cal.rot_rl
-        } else {
-            pose.rot
-        };
-        let ray = c_cam * un.ray;
-        let mut centre = pose.pos;
-        let (mut ray_rot, mut cen_th, mut cen_b) = (
-            Matrix3::zeros(),
-            Matrix3::zeros(),
-            SMatrix::<f64, 3, 2>::zeros(),
-        );
-        if right {
-            ray_rot = -c_cam * skew(&un.ray);
-            centre += pose.rot * cal.baseline;
-            cen_th = -pose.rot * skew(&cal.baseline);
-            cen_b.set_column(0, &pose.rot.column(1));
-            cen_b.set_column(1, &pose.rot.column(2));
-        }
-        ViewJ {
-            ray,
-            centre,
-            right,
-            pc,
-            kc: CAL + if right { NI } else { 0 },
-            zi: zc + k,
-            ray_th: -pose.rot * skew(&(pose.rot.transpose() * ray)),
-            ray_k: c_cam * un.d_param,
-            ray_z: c_cam * un.d_pixel,
-            ray_rot,
-            cen_th,
-            cen_b,
-        }
-    })
+    // each view is formed in place (through `array::from_fn` it was formed aside and
+    // copied: 2 KB per correspondence and pass)
+    let view = |v| view_j(cal, prev, cur, zcur, zprev, v);
+    [view(0), view(1), view(2), view(3)]
+}
+
+/// View `v` of [`views_sparse`].
+#[inline(always)]
+fn view_j<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    prev: &Pose,
+    cur: &Pose,
+    zcur: &[f64; 4],
+    zprev: &[f64; 4],
+    v: usize,
+) -> ViewJ {
+    let (pose, pc, z, zc) = if v < 2 {
+        (prev, P_PREV, zprev, 4)
+    } else {
+        (cur, P_CUR, zcur, 0)
+    };
+    let right = v % 2 == 1;
+    let cam = if right { &cal.right } else { &cal.left };
+    let k = if right { 2 } else { 0 };
+    let un = cam.unproject(&Vector2::new(z[k], z[k + 1]));
+    let c_cam: Matrix3<f64> = if right {
+        pose.rot * cal.rot_rl
+    } else {
+        pose.rot
+    };
+    let ray = c_cam * un.ray;
+    let mut centre = pose.pos;
+    let (mut ray_rot, mut cen_th, mut cen_b) = (
+        Matrix3::zeros(),
+        Matrix3::zeros(),
+        SMatrix::<f64, 3, 2>::zeros(),
+    );
+    if right {
+        ray_rot = -c_cam * skew(&un.ray);
+        centre += pose.rot * cal.baseline;
+        cen_th = -pose.rot * skew(&cal.baseline);
+        cen_b.set_column(0, &pose.rot.column(1));
+        cen_b.set_column(1, &pose.rot.column(2));
+    }
+    ViewJ {
+        ray,
+        centre,
+        right,
+        pc,
+        kc: CAL + if right { NI } else { 0 },
+        zi: zc + k,
+        ray_th: -pose.rot * skew(&(pose.rot.transpose() * ray)),
+        ray_k: c_cam * un.d_param,
+        ray_z: c_cam * un.d_pixel,
+        ray_rot,
+        cen_th,
+        cen_b,
+    }
 }
 
 /// row[c + k] += g · m.column(k)
@@ -241,6 +256,7 @@ fn add_block<const K: usize>(
 }
 
 /// λ_b(a) with O_a − O_b, as value and 1×(LOCAL) / 1×8 gradients, from the blocks.
+#[inline(always)]
 fn lambda_sparse(v: &[ViewJ; 4], a: usize, b: usize) -> (f64, [f64; LOCAL], [f64; 8]) {
     let (va, vb) = (&v[a], &v[b]);
     let (lam, g) = lambda(&va.ray, &vb.ray, &(va.centre - vb.centre));
@@ -269,16 +285,23 @@ fn lambda_sparse(v: &[ViewJ; 4], a: usize, b: usize) -> (f64, [f64; LOCAL], [f64
     (lam, row, rz)
 }
 
-/// The two SREs of one correspondence, whitened. `sigma`: pixel noise (px).
-pub fn sre_rows<C: CameraModel>(
+/// The two SREs of one correspondence before whitening: misclosure h and its Jacobians
+/// with respect to the local state (J) and the 8 pixels (B).
+struct Linearised {
+    h: Vector2<f64>,
+    j: SMatrix<f64, 2, LOCAL>,
+    b: SMatrix<f64, 2, 8>,
+}
+
+#[inline(always)]
+fn linearise<C: CameraModel>(
     cal: &StereoCalibration<C>,
     prev: &Pose,
     cur: &Pose,
     zcur: &[f64; 4],
     zprev: &[f64; 4],
-    sigma: f64,
     geo: &Geometry,
-) -> Result<SreRows, Reject> {
+) -> Result<Linearised, Reject> {
     const LP: usize = 0;
     const RP: usize = 1;
     const LC: usize = 2;
@@ -313,24 +336,51 @@ pub fn sre_rows<C: CameraModel>(
             bm[(i, k)] = za[k] - zc[k];
         }
     }
-    let s: Matrix2<f64> = bm * bm.transpose() * (sigma * sigma);
+    Ok(Linearised { h, j, b: bm })
+}
+
+/// L⁻¹ for L·Lᵀ = σ²·B·Bᵀ, the covariance of the misclosure; and the whitened
+/// misclosure's χ² must be finite.
+fn whitener(lin: &Linearised, sigma: f64) -> Result<Matrix2<f64>, Reject> {
+    let s: Matrix2<f64> = lin.b * lin.b.transpose() * (sigma * sigma);
     let chol = Cholesky::new(s).ok_or(Reject::Triangulation)?;
     let l_inv = chol.l().try_inverse().ok_or(Reject::Triangulation)?;
-    let mut rows = SMatrix::<f64, 2, { LOCAL + 1 }>::zeros();
-    rows.fixed_view_mut::<2, LOCAL>(0, 0)
-        .copy_from(&(l_inv * j));
-    rows.set_column(LOCAL, &(-(l_inv * h)));
-    let chi2 = (l_inv * h).norm_squared();
-    if !chi2.is_finite() {
+    if !(l_inv * lin.h).norm_squared().is_finite() {
         return Err(Reject::Triangulation);
     }
-    Ok(SreRows {
+    Ok(l_inv)
+}
+
+/// The whitened rows of `lin` with misclosure `h`.
+#[inline(always)]
+fn whitened(lin: Linearised, l_inv: &Matrix2<f64>, h: Vector2<f64>) -> SreRows {
+    let mut rows = SMatrix::<f64, 2, { LOCAL + 1 }>::zeros();
+    rows.fixed_view_mut::<2, LOCAL>(0, 0)
+        .copy_from(&(l_inv * lin.j));
+    rows.set_column(LOCAL, &(-(l_inv * h)));
+    SreRows {
         rows,
-        chi2,
+        chi2: (l_inv * h).norm_squared(),
         h,
-        j,
-        b: bm,
-    })
+        j: lin.j,
+        b: lin.b,
+    }
+}
+
+/// The two SREs of one correspondence, whitened. `sigma`: pixel noise (px).
+pub fn sre_rows<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    prev: &Pose,
+    cur: &Pose,
+    zcur: &[f64; 4],
+    zprev: &[f64; 4],
+    sigma: f64,
+    geo: &Geometry,
+) -> Result<SreRows, Reject> {
+    let lin = linearise(cal, prev, cur, zcur, zprev, geo)?;
+    let l_inv = whitener(&lin, sigma)?;
+    let h = lin.h;
+    Ok(whitened(lin, &l_inv, h))
 }
 
 /// The 8 pixels of a correspondence: current (ul, vl, ur, vr) then previous.
@@ -363,31 +413,24 @@ pub fn gauss_helmert_rows<C: CameraModel>(
     sigma: f64,
     geo: &Geometry,
 ) -> Result<SreRows, Reject> {
+    // each step whitens once: the rows only for the last
     for it in 0..=projections {
         let (zc, zp) = split(zhat);
-        let mut s = sre_rows(cal, prev, cur, &zc, &zp, sigma, geo)?;
+        let lin = linearise(cal, prev, cur, &zc, &zp, geo)?;
+        let l_inv = whitener(&lin, sigma)?;
         let dz = nalgebra::SVector::<f64, 8>::from_fn(|j, _| z[j] - zhat[j]);
-        let w = s.h + s.b * dz;
-        let sz: Matrix2<f64> = s.b * s.b.transpose() * (sigma * sigma);
-        let l_inv = Cholesky::new(sz)
-            .and_then(|c| c.l().try_inverse())
-            .ok_or(Reject::Triangulation)?;
-        let v = -(s.b.transpose() * (l_inv.transpose() * (l_inv * w))) * (sigma * sigma);
+        let w = lin.h + lin.b * dz;
+        let v = -(lin.b.transpose() * (l_inv.transpose() * (l_inv * w))) * (sigma * sigma);
         let foot: Pixels = core::array::from_fn(|j| z[j] + v[j]);
         if it < projections {
             *zhat = foot;
             continue;
         }
         if curvature.is_none() {
-            *curvature = Some(curvature_bias(cal, prev, cur, zhat, &s.b, sigma)?);
+            *curvature = Some(curvature_bias(cal, prev, cur, zhat, &lin.b, sigma)?);
         }
         let wc = w - curvature.unwrap_or_default();
-        s.rows
-            .fixed_view_mut::<2, LOCAL>(0, 0)
-            .copy_from(&(l_inv * s.j));
-        s.rows.set_column(LOCAL, &(-(l_inv * wc)));
-        s.chi2 = (l_inv * wc).norm_squared();
-        s.h = wc;
+        let s = whitened(lin, &l_inv, wc);
         *zhat = foot;
         if !s.chi2.is_finite() {
             return Err(Reject::Triangulation);
