@@ -139,7 +139,7 @@ fn front_end_feeds_the_live_pipeline() {
 /// points, and step 2's jump test, whose scale is learnt from ordinary epochs, read them
 /// as a knock of the mount (a false DRIFT_BORESIGHT at epoch 73) until it was made to
 /// skip pairs around LOW_FEATURES epochs. The whole replica is also held to the front-end
-/// issue's bounds: ≤ 2 % wrong rows (measured 0.64 %; 4.10 % by the exact-ray test, see
+/// issue's bounds: ≤ 2 % wrong rows (measured 0.93 %; 4.27 % by the exact-ray test, see
 /// `imaging::is_outlier_within`) and the step-1 map error within 2 × 0.2 px.
 #[test]
 fn a_featureless_stretch_raises_no_drift_flag() {

@@ -188,7 +188,10 @@ fn main() {
     println!("| tracks offered | {:.0} |", mean(|s| s.offered));
     println!("| rows out (4-view) | {:.0} |", mean(|s| s.rows));
     println!("| new tracks | {:.0} |", mean(|s| s.new_tracks));
-    println!("| new corners refused by stereo | {:.0} |", mean(|s| s.new_rejected));
+    println!(
+        "| new corners refused by stereo | {:.0} |",
+        mean(|s| s.new_rejected)
+    );
     println!(
         "| heap allocations per frame after warm-up | {} |",
         allocs / FRAMES

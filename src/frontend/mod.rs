@@ -102,6 +102,9 @@ pub struct Config {
     /// Nearest stereo depth searched (baseline units): sets the disparity range.
     pub min_depth: f64,
     pub limits: MatchLimits,
+    /// Uniqueness ratio of temporal matches (best < ratio · runner-up), which need less
+    /// of it than stereo ones: the departure gate checks them against the prediction.
+    pub temporal_uniqueness: f64,
     /// Temporal search half-window (px) about a motion prediction, and without one.
     pub radius: i32,
     pub radius_no_motion: i32,
@@ -148,6 +151,10 @@ impl Default for Config {
                 max_mean_sad: 20.0,
                 uniqueness: 0.8,
             },
+            // 0.8 as in stereo ended a quarter of the tracks per epoch as ambiguous on
+            // the replica's brick and window texture; 0.9: 213 rows per epoch against
+            // 173, 1.79 % outliers against 2.00 % (0.55 % against 0.63 % with ±0.5 px)
+            temporal_uniqueness: 0.9,
             radius: 6,
             radius_no_motion: 15,
             min_distance_px: 6.0,
@@ -414,7 +421,10 @@ impl FrontEnd {
                 f,
                 centre,
                 radius,
-                &self.cfg.limits,
+                &MatchLimits {
+                    uniqueness: self.cfg.temporal_uniqueness,
+                    ..self.cfg.limits
+                },
                 (self.cfg.temporal_edge_offset_px != 0).then_some((
                     self.cfg.temporal_edge_offset_px,
                     self.cfg.edge_tol_px,
