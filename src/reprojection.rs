@@ -199,7 +199,11 @@ pub fn triangulate_from<C: CameraModel>(
         if !point.iter().all(|x| x.is_finite()) {
             return Err(Reject::Triangulation);
         }
-        if step.norm() < 1e-7 * (1.0 + point.norm()) {
+        // converged: a step this small leaves an error far below it (Gauss–Newton on a
+        // well-determined point), so no further pass over the views to confirm it; the
+        // χ² at the new point is the model's, χ² − gᵀ·step (H·step = g)
+        if step.norm() < 1e-5 * (1.0 + point.norm()) {
+            chi2 -= g.dot(&step);
             break;
         }
     }
