@@ -127,63 +127,96 @@ impl Harris {
     /// half the detector's time, for the ~2000 corners kept of which a frame starts ~40
     /// tracks.)
     pub fn detect_integer(&mut self, img: &FrameBuf, cfg: &HarrisConfig) {
-        debug_assert_eq!(img.data.len(), self.width * self.height);
-        self.counts = [0; CELLS];
-        self.response(&img.data, cfg);
+        self.detect_integer_in(img, cfg, &[true; CELLS]);
     }
 
-    /// R = det M − k (tr M)² of the structure tensor M: Sobel gradients (÷8: grey
-    /// levels per pixel), their products smoothed by [1 4 6 4 1]/16 along x then y.
-    /// Up to the x smoothing every value is an integer / 1024 below 2²⁴ / 1024, exact in
-    /// f32, so that part runs in integers (no conversion per input pixel) and gives the
-    /// floats a float pass would; the y smoothing rounds, in f32. One pass down the
-    /// image: each row's products are smoothed along x into a ring of five rows, from
-    /// which the response of the row two above is smoothed along y, so the working set
-    /// stays in cache; the row above that one then has the responses around it and its
-    /// corners are taken ([`Self::maxima`]).
-    fn response(&mut self, img: &[u8], cfg: &HarrisConfig) {
-        const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+    /// [`Self::detect_integer`] in the `open` cells only; the others get no corners. A
+    /// cell's corners depend on the pixels within 4 px of it only (gradients 1, smoothing
+    /// 2, suppression 1), so each run of open cells along a grid row is computed over its
+    /// rectangle and that margin, giving the corners the whole image would give it.
+    /// (Tracking keeps most cells at their quota: a frame of the bench opens a third.)
+    pub fn detect_integer_in(&mut self, img: &FrameBuf, cfg: &HarrisConfig, open: &[bool; CELLS]) {
+        debug_assert_eq!(img.data.len(), self.width * self.height);
+        self.counts = [0; CELLS];
         let (w, h) = (self.width, self.height);
-        if w < 7 || h < 7 {
+        if w < 2 * BORDER + 1 || h < 2 * BORDER + 1 {
             return;
         }
+        let first = |cells: &[u8], c: usize| cells.iter().position(|&v| v as usize >= c);
+        for gy in 0..GRID_ROWS {
+            let y0 = first(&self.cell_y, gy).unwrap_or(h).max(BORDER);
+            let y1 = first(&self.cell_y, gy + 1).unwrap_or(h).min(h - BORDER);
+            let mut gx = 0;
+            while gx < GRID_COLS {
+                if !open[gy * GRID_COLS + gx] {
+                    gx += 1;
+                    continue;
+                }
+                let run = gx;
+                while gx < GRID_COLS && open[gy * GRID_COLS + gx] {
+                    gx += 1;
+                }
+                let x0 = first(&self.cell_x, run).unwrap_or(w).max(BORDER);
+                let x1 = first(&self.cell_x, gx).unwrap_or(w).min(w - BORDER);
+                if x0 < x1 && y0 < y1 {
+                    self.response(&img.data, cfg, (x0, x1), (y0, y1));
+                }
+            }
+        }
+    }
+
+    /// The corners of the pixels x0..x1 × y0..y1 (inside the border) from R = det M −
+    /// k (tr M)² of the structure tensor M: Sobel gradients (÷8: grey levels per pixel),
+    /// their products smoothed by [1 4 6 4 1]/16 along x then y. Up to the x smoothing
+    /// every value is an integer / 1024 below 2²⁴ / 1024, exact in f32, so that part runs
+    /// in integers (no conversion per input pixel) and gives the floats a float pass
+    /// would; the y smoothing rounds, in f32. One pass down the rectangle: each row's
+    /// products are smoothed along x into a ring of five rows, from which the response of
+    /// the row two above is smoothed along y, so the working set stays in cache; the row
+    /// above that one then has the responses around it and its corners are taken
+    /// ([`Self::maxima`]). Each stage is computed over the columns the next one reads
+    /// (suppression x0 − 1.., responses and x smoothing the same, products x0 − 3..).
+    fn response(
+        &mut self,
+        img: &[u8],
+        cfg: &HarrisConfig,
+        (x0, x1): (usize, usize),
+        (y0, y1): (usize, usize),
+    ) {
+        const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+        let w = self.width;
         let k = cfg.k;
-        self.ring.fill(0.0);
-        for y in 1..h - 1 {
-            sobel_products(img, w, y, &mut self.row);
+        for y in y0 - 3..y1 + 3 {
+            sobel_products(img, w, y, (x0 - 3, x1 + 3), &mut self.row);
             let slot = y % 5;
+            // x smoothing over x0 − 1..x1 + 1
+            let (a, n) = (x0 - 1, x1 - x0 + 2);
             for ch in 0..3 {
-                let src = &self.row[ch * w..(ch + 1) * w];
-                let n = w - 4;
+                let src = &self.row[ch * w + a - 2..ch * w + a + n + 2];
                 let s: [&[i32]; 5] = std::array::from_fn(|i| &src[i..i + n]);
-                let o = (ch * 5 + slot) * w + 2;
+                let o = (ch * 5 + slot) * w + a;
                 let d = &mut self.ring[o..o + n];
                 for i in 0..n {
                     let m = s[0][i] + 4 * s[1][i] + 6 * s[2][i] + 4 * s[3][i] + s[4][i];
                     d[i] = m as f32 * (1.0 / 1024.0);
                 }
             }
-            if y < 5 {
+            if y < y0 + 1 {
                 continue;
             }
             let c = y - 2;
             let ring = &self.ring;
-            let rows = |ch: usize| -> [&[f32]; 5] {
-                std::array::from_fn(|i| {
-                    let o = (ch * 5 + (c + i - 2) % 5) * w;
-                    &ring[o..o + w]
-                })
-            };
             // every slice cut to the same range first, so the loop has no bounds checks
             // and vectorises
-            let n = w - 6;
-            let (a, b, m) = (
-                rows(0).map(|s| &s[3..3 + n]),
-                rows(1).map(|s| &s[3..3 + n]),
-                rows(2).map(|s| &s[3..3 + n]),
-            );
+            let rows = |ch: usize| -> [&[f32]; 5] {
+                std::array::from_fn(|i| {
+                    let o = (ch * 5 + (c + i - 2) % 5) * w + a;
+                    &ring[o..o + n]
+                })
+            };
+            let (sa, sb, sm) = (rows(0), rows(1), rows(2));
             let resp = &mut self.resp[(c % 3) * w..(c % 3 + 1) * w];
-            let out = &mut resp[3..3 + n];
+            let out = &mut resp[a..a + n];
             for i in 0..n {
                 let v = |r: &[&[f32]; 5]| {
                     K[0] * r[0][i]
@@ -192,33 +225,36 @@ impl Harris {
                         + K[3] * r[3][i]
                         + K[4] * r[4][i]
                 };
-                let (xx, yy, xy) = (v(&a), v(&b), v(&m));
+                let (xx, yy, xy) = (v(&sa), v(&sb), v(&sm));
                 let tr = xx + yy;
                 out[i] = xx * yy - xy * xy - k * tr * tr;
             }
-            // x ± 1 maxima over x = 4..w − 4, all of whose responses are computed
-            let n = w - 8;
-            let (l, mid, r) = (&resp[3..3 + n], &resp[4..4 + n], &resp[5..5 + n]);
-            let hm = &mut self.hmax[(c % 3) * w + 4..(c % 3) * w + 4 + n];
+            // x ± 1 maxima over x0..x1
+            let n = x1 - x0;
+            let (l, mid, r) = (
+                &resp[x0 - 1..x0 - 1 + n],
+                &resp[x0..x0 + n],
+                &resp[x0 + 1..x0 + 1 + n],
+            );
+            let hm = &mut self.hmax[(c % 3) * w + x0..(c % 3) * w + x0 + n];
             for i in 0..n {
                 hm[i] = max(max(l[i], mid[i]), r[i]);
             }
-            if c > BORDER && c - 1 < h - BORDER {
-                self.maxima(c - 1, cfg);
+            if c > y0 {
+                self.maxima(c - 1, (x0, x1), cfg);
             }
         }
     }
 
-    /// Takes the corners of row y (3×3 maxima above the threshold, as the ring holds the
-    /// responses and x ± 1 maxima of rows y − 1..=y + 1): 16 pixels compared at once
-    /// into a bit mask, whose set bits (few) are visited.
-    fn maxima(&mut self, y: usize, cfg: &HarrisConfig) {
+    /// Takes the corners of row y, x0..x1 (3×3 maxima above the threshold, as the ring
+    /// holds the responses and x ± 1 maxima of rows y − 1..=y + 1): 16 pixels compared
+    /// at once into a bit mask, whose set bits (few) are visited.
+    fn maxima(&mut self, y: usize, (x0, x1): (usize, usize), cfg: &HarrisConfig) {
         const RUN: usize = 16;
         let w = self.width;
         let cap = cfg.per_cell.min(CELL_CAP);
         let row = |r: usize| (r % 3) * w;
         let (o, om, op) = (row(y), row(y - 1), row(y + 1));
-        let (x0, x1) = (BORDER, w.saturating_sub(BORDER));
         let mut x = x0;
         while x < x1 {
             let n = RUN.min(x1 - x);
@@ -296,17 +332,17 @@ pub fn subpixel(img: &FrameBuf, c: &Corner) -> [f64; 2] {
     [x, y]
 }
 
-/// 64 gx², 64 gy², 64 gx·gy of row y (gx, gy: Sobel ÷ 8) into `out` (three rows of w;
-/// first and last pixel 0).
-fn sobel_products(img: &[u8], w: usize, y: usize, out: &mut [i32]) {
-    let n = w - 2;
-    let row = |r: usize, dx: usize| &img[r * w + dx..r * w + dx + n];
+/// 64 gx², 64 gy², 64 gx·gy of row y, pixels x0..x1 (gx, gy: Sobel ÷ 8) into `out` (three
+/// rows of w, at the pixels' own x; 0 < x0, x1 < w).
+fn sobel_products(img: &[u8], w: usize, y: usize, (x0, x1): (usize, usize), out: &mut [i32]) {
+    let n = x1 - x0;
+    let row = |r: usize, dx: usize| &img[r * w + x0 - 1 + dx..r * w + x0 - 1 + dx + n];
     let (a0, a1, a2) = (row(y - 1, 0), row(y - 1, 1), row(y - 1, 2));
     let (b0, b2) = (row(y, 0), row(y, 2));
     let (c0, c1, c2) = (row(y + 1, 0), row(y + 1, 1), row(y + 1, 2));
     let (xx, rest) = out.split_at_mut(w);
     let (yy, xy) = rest.split_at_mut(w);
-    let (xx, yy, xy) = (&mut xx[1..1 + n], &mut yy[1..1 + n], &mut xy[1..1 + n]);
+    let (xx, yy, xy) = (&mut xx[x0..x1], &mut yy[x0..x1], &mut xy[x0..x1]);
     for i in 0..n {
         let f = |r: &[u8]| r[i] as i32;
         let gx = f(a2) + 2 * f(b2) + f(c2) - f(a0) - 2 * f(b0) - f(c0);
@@ -440,7 +476,7 @@ mod tests {
     }
 
     #[test]
-    fn detect_integer_equals_the_plain_detector() {
+    fn detect_integer_equals_the_plain_detector_in_any_cells() {
         for (w, h, seed, blur) in [(97, 71, 1u64, 0), (160, 120, 2, 1), (128, 96, 3, 2)] {
             let mut img = FrameBuf::new(w, h);
             let mut s = seed;
@@ -470,20 +506,29 @@ mod tests {
                 per_cell: 40,
                 ..HarrisConfig::default()
             };
-            let mut harris = Harris::new(wu, hu);
-            harris.detect_integer(&img, &cfg);
             let want = reference(&img, &cfg);
-            let mut total = 0;
-            for (cell, want) in want.iter().enumerate() {
-                let got: Vec<_> = harris
-                    .cell(cell)
-                    .iter()
-                    .map(|c| (c.ix, c.iy, c.score))
-                    .collect();
-                assert_eq!(&got, want, "{w}×{h} cell {cell}");
-                total += got.len();
+            let mut harris = Harris::new(wu, hu);
+            // all cells, then scattered subsets (runs of one and several cells, the
+            // image edges) of which the closed cells must get nothing
+            for pattern in [u64::MAX, 0x5a5a_3c3c_0f0f, 0xf0f0_0101_8181, 1 | 1 << 47] {
+                let open: [bool; CELLS] = std::array::from_fn(|c| pattern >> c & 1 == 1);
+                harris.detect_integer_in(&img, &cfg, &open);
+                let mut total = 0;
+                for (cell, want) in want.iter().enumerate() {
+                    let got: Vec<_> = harris
+                        .cell(cell)
+                        .iter()
+                        .map(|c| (c.ix, c.iy, c.score))
+                        .collect();
+                    let want = if open[cell] { &want[..] } else { &[] };
+                    assert_eq!(got, want, "{w}×{h} cell {cell} pattern {pattern:x}");
+                    total += got.len();
+                }
+                assert!(
+                    pattern != u64::MAX || total > 50,
+                    "{w}×{h}: {total} corners"
+                );
             }
-            assert!(total > 50, "{w}×{h}: {total} corners");
         }
     }
 }

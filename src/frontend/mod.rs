@@ -172,6 +172,7 @@ impl Default for Config {
 /// Counts of one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FrameStats {
+    /// Corners detected in the cells open for new tracks.
     pub corners: usize,
     /// Features of the previous frame offered for tracking.
     pub offered: usize,
@@ -320,7 +321,8 @@ impl FrontEnd {
             self.emit(epoch, &mut stats);
         }
         let t1 = Instant::now();
-        self.harris.detect_integer(left, &self.cfg.harris);
+        let open = self.open_cells();
+        self.harris.detect_integer_in(left, &self.cfg.harris, &open);
         let t2 = Instant::now();
         self.start_tracks(left, geo, &mut stats);
         let micros = |a: Instant, b: Instant| (b - a).as_micros().min(u32::MAX as u128) as u32;
@@ -510,16 +512,29 @@ impl FrontEnd {
         stats.rows = self.rows.len();
     }
 
-    /// Step 5: new tracks from this frame's corners (detected), bucketed.
-    fn start_tracks(&mut self, img: &FrameBuf, geo: &Geometry<'_>, stats: &mut FrameStats) {
+    /// The grid cells that hold fewer than their share of the continued tracks: the
+    /// only ones that take new tracks, and so the only ones corners are detected in.
+    fn open_cells(&mut self) -> [bool; CELLS] {
         let (w, h) = (self.width as usize, self.height as usize);
-        self.occupancy.clear();
         self.per_cell = [0; CELLS];
         for f in &self.cur {
-            self.occupancy.mark(f.left);
             self.per_cell[cell_of(f.left[0], f.left[1], w, h)] += 1;
         }
-        let quota = self.cfg.max_features.div_ceil(CELLS);
+        let room = self.cur.len() < self.cfg.max_features;
+        std::array::from_fn(|c| room && self.per_cell[c] < self.quota())
+    }
+
+    fn quota(&self) -> usize {
+        self.cfg.max_features.div_ceil(CELLS)
+    }
+
+    /// Step 5: new tracks from this frame's corners (detected in the open cells).
+    fn start_tracks(&mut self, img: &FrameBuf, geo: &Geometry<'_>, stats: &mut FrameStats) {
+        self.occupancy.clear();
+        for f in &self.cur {
+            self.occupancy.mark(f.left);
+        }
+        let quota = self.quota();
         let search = self.search(geo);
         for cell in 0..CELLS {
             for corner in self.harris.cell(cell) {
