@@ -243,7 +243,10 @@ pub struct Best {
     pub runner_up: u16,
 }
 
-/// SAD costs over a rectangle of candidate centres; cells never scored stay unset.
+/// SAD costs over a rectangle of candidate centres; cells never scored stay unset. Rows
+/// are `cols + LANES` apart, so a block of 16 costs is stored whole (the lanes past the
+/// last column land in the row's spare cells), and each row's minimum is kept as its
+/// blocks are stored.
 #[derive(Clone, Debug)]
 pub struct CostMap {
     x0: i32,
@@ -251,6 +254,7 @@ pub struct CostMap {
     cols: usize,
     rows: usize,
     cost: Vec<u16>,
+    row_min: [u16; MAX_ROWS],
 }
 
 impl Default for CostMap {
@@ -260,8 +264,8 @@ impl Default for CostMap {
             y0: 0,
             cols: 0,
             rows: 0,
-            // LANES past the last cell: a block's 16 costs are blended in whole
-            cost: vec![UNSET; MAX_COLS * MAX_ROWS + LANES],
+            cost: vec![UNSET; (MAX_COLS + LANES) * MAX_ROWS],
+            row_min: [UNSET; MAX_ROWS],
         }
     }
 }
@@ -273,7 +277,14 @@ impl CostMap {
         self.y0 = y0;
         self.cols = cols.min(MAX_COLS);
         self.rows = rows.min(MAX_ROWS);
-        self.cost[..self.cols * self.rows].fill(UNSET);
+        let n = self.rows * self.stride();
+        self.cost[..n].fill(UNSET);
+        self.row_min[..self.rows].fill(UNSET);
+    }
+
+    #[inline]
+    fn stride(&self) -> usize {
+        self.cols + LANES
     }
 
     pub fn x_range(&self) -> (i32, i32) {
@@ -291,21 +302,26 @@ impl CostMap {
         let xb = xb
             .min(self.x0 + self.cols as i32)
             .min(img.width as i32 - MARGIN);
+        let stride = self.stride();
         let mut x = xa;
         while x < xb {
             let n = ((xb - x) as usize).min(LANES);
-            let (cols, cost) = (self.cols, &mut self.cost);
+            let (cost, row_min) = (&mut self.cost, &mut self.row_min);
             let ix = (x - self.x0) as usize;
             let y0 = self.y0;
-            // the first n in, the cells after them kept (they may be the next row's): a
-            // vector blend where a copy of n would call memcpy
-            let keep: [u16; LANES] = std::array::from_fn(|i| if i < n { 0 } else { u16::MAX });
+            // lanes past n are candidates outside the map or the image: unset (a later
+            // block of the same row, which starts at n, overwrites what it scores)
+            let unset: [u16; LANES] = std::array::from_fn(|i| if i < n { 0 } else { UNSET });
             sad16_rows(tpl, img, x, ya, yb, |y, block| {
-                let o = (y - y0) as usize * cols + ix;
+                let iy = (y - y0) as usize;
+                let o = iy * stride + ix;
                 let dst: &mut [u16; LANES] = (&mut cost[o..o + LANES]).try_into().unwrap();
+                let mut m = UNSET;
                 for i in 0..LANES {
-                    dst[i] = (block[i] & !keep[i]) | (dst[i] & keep[i]);
+                    dst[i] = block[i] | unset[i];
+                    m = m.min(dst[i]);
                 }
+                row_min[iy] = row_min[iy].min(m);
             });
             x += LANES as i32;
         }
@@ -316,38 +332,32 @@ impl CostMap {
         if ix < 0 || iy < 0 || ix >= self.cols as i32 || iy >= self.rows as i32 {
             return None;
         }
-        Some(self.cost[iy as usize * self.cols + ix as usize]).filter(|&c| c != UNSET)
+        Some(self.cost[iy as usize * self.stride() + ix as usize]).filter(|&c| c != UNSET)
     }
 
     /// The lowest cost and, as the runner-up, the lowest outside its 3×3 neighbourhood:
-    /// per-row minima first (u16 min reductions, which vectorise), then the best row's
-    /// position and the rows next to it scanned around the best column only.
+    /// from the row minima kept while scoring, the best row's position and the rows next
+    /// to it scanned around the best column only.
     pub fn best(&self) -> Option<Best> {
-        let cols = self.cols;
+        let (cols, stride) = (self.cols, self.stride());
         if cols == 0 || self.rows == 0 {
             return None;
         }
-        let mut row_min = [UNSET; MAX_ROWS];
-        let grid = &self.cost[..cols * self.rows];
-        for (m, row) in row_min.iter_mut().zip(grid.chunks_exact(cols)) {
-            *m = row.iter().copied().fold(UNSET, u16::min);
-        }
-        let row_min = &row_min[..self.rows];
+        let row_min = &self.row_min[..self.rows];
         let (by, &cost) = row_min.iter().enumerate().min_by_key(|&(_, c)| *c)?;
         if cost == UNSET {
             return None;
         }
-        let brow = &grid[by * cols..(by + 1) * cols];
-        let bx = brow.iter().position(|&c| c == cost).unwrap_or(0);
+        let row = |y: usize| &self.cost[y * stride..y * stride + cols];
+        let bx = row(by).iter().position(|&c| c == cost).unwrap_or(0);
         let mut runner_up = UNSET;
         for (y, &m) in row_min.iter().enumerate() {
             if (y as i32 - by as i32).abs() > 1 {
                 runner_up = runner_up.min(m);
             } else if m < runner_up {
-                let row = &grid[y * cols..(y + 1) * cols];
                 let (a, b) = (bx.saturating_sub(1), (bx + 2).min(cols));
-                let left = row[..a].iter().copied().fold(UNSET, u16::min);
-                let right = row[b..].iter().copied().fold(UNSET, u16::min);
+                let left = row(y)[..a].iter().copied().fold(UNSET, u16::min);
+                let right = row(y)[b..].iter().copied().fold(UNSET, u16::min);
                 runner_up = runner_up.min(left).min(right);
             }
         }
@@ -357,6 +367,14 @@ impl CostMap {
             cost,
             runner_up,
         })
+    }
+
+    /// Sets one cell as a search would (tests of [`Self::best`]).
+    #[cfg(test)]
+    fn set(&mut self, ix: usize, iy: usize, c: u16) {
+        let stride = self.stride();
+        self.cost[iy * stride + ix] = c;
+        self.row_min[iy] = self.row_min[iy].min(c);
     }
 }
 
@@ -428,7 +446,8 @@ mod tests {
         for trial in 0..200 {
             let (cols, rows) = (1 + trial % 37, 1 + trial % 11);
             map.reset(-3, 5, cols, rows);
-            for c in map.cost[..cols * rows].iter_mut() {
+            let mut grid = vec![UNSET; cols * rows];
+            for (k, c) in grid.iter_mut().enumerate() {
                 s = s
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
@@ -438,8 +457,8 @@ mod tests {
                 } else {
                     ((s >> 40) % 50) as u16
                 };
+                map.set(k % cols, k / cols, *c);
             }
-            let grid = &map.cost[..cols * rows];
             let (i, &cost) = grid.iter().enumerate().min_by_key(|&(_, c)| *c).unwrap();
             let b = map.best();
             if cost == UNSET {
