@@ -363,7 +363,7 @@ fn discontinuity_check_rejects_patches_straddling_a_depth_edge() {
     let (mut l, mut r) = (Padded::new(w, h), Padded::new(w, h));
     l.load(&lf);
     r.load(&rf);
-    let mut tpl = [0u8; 121];
+    let mut wide = srecal::frontend::sad::Wide::default();
     // inside the foreground and the background: consistent
     assert!(neighbours_consistent(
         &l,
@@ -374,7 +374,7 @@ fn discontinuity_check_rejects_patches_straddling_a_depth_edge() {
         1,
         30.0 * 121.0,
         0,
-        &mut tpl
+        &mut wide
     ));
     assert!(neighbours_consistent(
         &l,
@@ -385,7 +385,7 @@ fn discontinuity_check_rejects_patches_straddling_a_depth_edge() {
         1,
         30.0 * 121.0,
         0,
-        &mut tpl
+        &mut wide
     ));
     // on the edge, matched at the foreground disparity: its right neighbour is background
     assert!(!neighbours_consistent(
@@ -397,7 +397,7 @@ fn discontinuity_check_rejects_patches_straddling_a_depth_edge() {
         1,
         30.0 * 121.0,
         0,
-        &mut tpl
+        &mut wide
     ));
 }
 

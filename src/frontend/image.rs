@@ -17,9 +17,6 @@ pub const PATCH_LEN: usize = PATCH * PATCH;
 /// its gradients and bilinear samples reach.
 pub const MARGIN: i32 = HALF + 1;
 
-/// An 11×11 template, row-major.
-pub type Patch = [u8; PATCH_LEN];
-
 #[derive(Clone, Debug)]
 pub struct Padded {
     pub width: usize,
@@ -67,13 +64,5 @@ impl Padded {
             && y >= MARGIN
             && x < self.width as i32 - MARGIN
             && y < self.height as i32 - MARGIN
-    }
-
-    /// The 11×11 patch centred on (x, y), which must be [`Self::patch_inside`].
-    pub fn patch(&self, x: i32, y: i32, out: &mut Patch) {
-        for r in 0..PATCH {
-            let o = self.index(x - HALF, y - HALF + r as i32);
-            out[r * PATCH..(r + 1) * PATCH].copy_from_slice(&self.data[o..o + PATCH]);
-        }
     }
 }

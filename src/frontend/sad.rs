@@ -5,7 +5,7 @@
 //! prepared once ([`Wide`]): see [`sad16`]. 132 · 255 < 2¹⁶, so u16 accumulators cannot
 //! overflow.
 
-use super::image::{HALF, MARGIN, PATCH, PATCH_LEN, Padded, Patch};
+use super::image::{HALF, MARGIN, PATCH, PATCH_LEN, Padded};
 
 pub const LANES: usize = 16;
 
@@ -31,22 +31,20 @@ impl Default for Wide {
 const AVX2: bool = cfg!(all(target_arch = "x86_64", target_feature = "avx2"));
 
 impl Wide {
-    pub fn from_patch(p: &Patch) -> Wide {
-        let mut w = Wide::default();
-        w.set(p);
-        w
-    }
-
-    pub fn set(&mut self, p: &Patch) {
-        if AVX2 {
-            for (r, row) in self.rows.iter_mut().enumerate() {
-                let t = &p[r * PATCH..(r + 1) * PATCH];
-                row[..PATCH].copy_from_slice(t);
-                row[16..16 + PATCH].copy_from_slice(t);
-            }
-        } else {
-            for (d, &v) in self.lanes.iter_mut().zip(p.iter()) {
-                *d = [v as u16; LANES];
+    /// The template of the 11×11 patch of `img` centred on (x, y), which must be
+    /// [`Padded::patch_inside`]: read straight from the image rows.
+    pub fn load(&mut self, img: &Padded, x: i32, y: i32) {
+        for r in 0..PATCH {
+            let o = img.index(x - HALF, y - HALF + r as i32);
+            let t: &[u8; PATCH] = img.data[o..o + PATCH].try_into().unwrap();
+            if AVX2 {
+                // bytes 11..16 and 27..32 stay zero: the third 4-byte block's zero
+                self.rows[r][..PATCH].copy_from_slice(t);
+                self.rows[r][16..16 + PATCH].copy_from_slice(t);
+            } else {
+                for (c, &v) in t.iter().enumerate() {
+                    self.lanes[r * PATCH + c] = [v as u16; LANES];
+                }
             }
         }
     }
@@ -402,9 +400,9 @@ mod tests {
         img.load(&noise(w as u32, h as u32, 3));
         let mut tpl_img = Padded::new(w, h);
         tpl_img.load(&noise(w as u32, h as u32, 9));
-        let mut p = [0u8; PATCH_LEN];
-        tpl_img.patch(30, 25, &mut p);
-        let wide = Wide::from_patch(&p);
+        let mut wide = Wide::default();
+        wide.load(&tpl_img, 30, 25);
+        let p = |c: i32, r: i32| tpl_img.at(30 - HALF + c, 25 - HALF + r) as i32;
         let mut out = [0u16; LANES];
         for (x0, y) in [(6, 6), (20, 30), (60, 50), (-2, 10)] {
             sad16(&wide, &img, x0, y, &mut out);
@@ -413,7 +411,7 @@ mod tests {
                 for r in 0..PATCH as i32 {
                     for c in 0..PATCH as i32 {
                         let a = img.at(x0 + d - HALF + c, y - HALF + r) as i32;
-                        s += (a - p[(r * PATCH as i32 + c) as usize] as i32).unsigned_abs();
+                        s += (a - p(c, r)).unsigned_abs();
                     }
                 }
                 assert_eq!(out[d as usize] as u32, s, "x0 {x0} y {y} d {d}");
@@ -426,9 +424,8 @@ mod tests {
         let (w, h) = (80, 60);
         let mut img = Padded::new(w, h);
         img.load(&noise(w as u32, h as u32, 5));
-        let mut p = [0u8; PATCH_LEN];
-        img.patch(40, 30, &mut p);
-        let wide = Wide::from_patch(&p);
+        let mut wide = Wide::default();
+        wide.load(&img, 40, 30);
         let (mut three, mut one) = ([[0u16; LANES]; 3], [0u16; LANES]);
         for (x0, y) in [(6, 6), (20, 30), (60, 48), (-2, 10), (33, 0)] {
             sad16x3(&wide, &img, x0, y, &mut three);

@@ -7,7 +7,7 @@
 //! of ± `band` rows about it, refined to sub-pixel, and checked by matching back from the
 //! right image to the left along the reverse curve (left-right consistency).
 
-use super::image::{PATCH_LEN, Padded, Patch};
+use super::image::{PATCH_LEN, Padded};
 use super::sad::{Best, CostMap, LANES, Wide, sad16_rows};
 use super::subpixel::refine;
 use crate::calib::StereoCalibration;
@@ -156,8 +156,6 @@ fn search_curve(
 #[derive(Clone, Debug)]
 pub struct StereoMatcher {
     map: CostMap,
-    tpl: Patch,
-    back: Patch,
     wide: Wide,
 }
 
@@ -172,8 +170,6 @@ impl Default for StereoMatcher {
     fn default() -> Self {
         StereoMatcher {
             map: CostMap::default(),
-            tpl: [0; PATCH_LEN],
-            back: [0; PATCH_LEN],
             wide: Wide::default(),
         }
     }
@@ -202,8 +198,7 @@ impl StereoMatcher {
             let c = u.round() as i32;
             (c - q.window, c + q.window)
         };
-        left.patch(lx, ly, &mut self.tpl);
-        self.wide.set(&self.tpl);
+        self.wide.load(left, lx, ly);
         let c_lr = cal.rot_rl.transpose();
         let centre = [lx as f64, ly as f64];
         let fwd = Curve::new(
@@ -221,8 +216,7 @@ impl StereoMatcher {
         limits.check(&best)?;
 
         // left-right consistency: the right patch, searched along its own curve in the left
-        right.patch(best.x, best.y, &mut self.back);
-        self.wide.set(&self.back);
+        self.wide.load(right, best.x, best.y);
         let o_left_in_right = -(c_lr * cal.baseline);
         let found = [best.x as f64, best.y as f64];
         let rev = Curve::new(
@@ -242,7 +236,7 @@ impl StereoMatcher {
         }
 
         if let Some((offset, tol, mean)) = q.edge {
-            if !neighbours_consistent_with(
+            if !neighbours_consistent(
                 left,
                 right,
                 (lx, ly),
@@ -251,7 +245,6 @@ impl StereoMatcher {
                 tol,
                 mean * PATCH_LEN as f64,
                 STEREO_EDGE_ROWS,
-                &mut self.back,
                 &mut self.wide,
             ) {
                 return Err(StereoReject::Discontinuity);
@@ -314,7 +307,9 @@ pub fn ray_and_inverse_depth(
 /// halves move differently (in stereo: different disparities; in time: different
 /// image motions); one whose best match there costs more than `max_cost` (its own
 /// displacement lies beyond the ±7 px searched) fails too. A shifted patch that leaves
-/// either image is not checked.
+/// either image is not checked. `wide` is the caller's template buffer (the matchers'
+/// own: no 4 KB zeroing per call).
+#[allow(clippy::too_many_arguments)]
 pub fn neighbours_consistent(
     a: &Padded,
     b: &Padded,
@@ -324,36 +319,6 @@ pub fn neighbours_consistent(
     tol: i32,
     max_cost: f64,
     rows: i32,
-    tpl: &mut Patch,
-) -> bool {
-    let mut wide = Wide::default();
-    neighbours_consistent_with(
-        a,
-        b,
-        (ax, ay),
-        (bx, by),
-        offset,
-        tol,
-        max_cost,
-        rows,
-        tpl,
-        &mut wide,
-    )
-}
-
-/// [`neighbours_consistent`] with the caller's template buffers (the matchers' own: no
-/// 4 KB zeroing per call).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn neighbours_consistent_with(
-    a: &Padded,
-    b: &Padded,
-    (ax, ay): (i32, i32),
-    (bx, by): (i32, i32),
-    offset: i32,
-    tol: i32,
-    max_cost: f64,
-    rows: i32,
-    tpl: &mut Patch,
     wide: &mut Wide,
 ) -> bool {
     let half = (LANES / 2) as i32;
@@ -374,8 +339,7 @@ pub(crate) fn neighbours_consistent_with(
         {
             continue;
         }
-        a.patch(px, py, tpl);
-        wide.set(tpl);
+        wide.load(a, px, py);
         let (mut best, mut bdx) = (u16::MAX, 0i32);
         // the first strict minimum in row-major order: a row's own minimum (a vector
         // reduction), located only when it improves on the rows before

@@ -3,9 +3,9 @@
 //! (Veth et al. 2006), searched over a small window about the prediction, and refined.
 
 use super::RelativeMotion;
-use super::image::{PATCH_LEN, Padded, Patch};
+use super::image::{PATCH_LEN, Padded};
 use super::sad::{CostMap, Wide};
-use super::stereo::{MatchLimits, StereoReject, neighbours_consistent_with};
+use super::stereo::{MatchLimits, StereoReject, neighbours_consistent};
 use super::subpixel::refine;
 use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
@@ -37,7 +37,6 @@ pub fn predict(cal: &StereoCalibration, m: &RelativeMotion, f: &Feature) -> Opti
 #[derive(Clone, Debug)]
 pub struct TemporalMatcher {
     map: CostMap,
-    tpl: Patch,
     wide: Wide,
 }
 
@@ -45,7 +44,6 @@ impl Default for TemporalMatcher {
     fn default() -> Self {
         TemporalMatcher {
             map: CostMap::default(),
-            tpl: [0; PATCH_LEN],
             wide: Wide::default(),
         }
     }
@@ -74,8 +72,7 @@ impl TemporalMatcher {
             (predicted[0] - ox).round() as i32,
             (predicted[1] - oy).round() as i32,
         );
-        prev.patch(tx, ty, &mut self.tpl);
-        self.wide.set(&self.tpl);
+        self.wide.load(prev, tx, ty);
         let side = (2 * radius + 1) as usize;
         self.map.reset(cx - radius, cy - radius, side, side);
         self.map.score_rows(
@@ -89,7 +86,7 @@ impl TemporalMatcher {
         let best = self.map.best().ok_or(StereoReject::NoCurve)?;
         limits.check(&best)?;
         if let Some((offset, tol, mean)) = edge {
-            if !neighbours_consistent_with(
+            if !neighbours_consistent(
                 prev,
                 cur,
                 (tx, ty),
@@ -98,7 +95,6 @@ impl TemporalMatcher {
                 tol,
                 mean * PATCH_LEN as f64,
                 1,
-                &mut self.tpl,
                 &mut self.wide,
             ) {
                 return Err(StereoReject::Discontinuity);
