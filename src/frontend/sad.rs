@@ -36,15 +36,18 @@ impl Wide {
     pub fn load(&mut self, img: &Padded, x: i32, y: i32) {
         for r in 0..PATCH {
             let o = img.index(x - HALF, y - HALF + r as i32);
-            let t: &[u8; PATCH] = img.data[o..o + PATCH].try_into().unwrap();
             if AVX2 {
-                // bytes 11..16 and 27..32 stay zero: the third 4-byte block's zero
-                self.rows[r][..PATCH].copy_from_slice(t);
-                self.rows[r][16..16 + PATCH].copy_from_slice(t);
-            } else {
-                for (c, &v) in t.iter().enumerate() {
-                    self.lanes[r * PATCH + c] = [v as u16; LANES];
-                }
+                // one 16-byte load, the 5 bytes past the row cleared (the third 4-byte
+                // block's zero), stored to both lanes (the border keeps the load inside)
+                let b: [u8; 16] = img.data[o..o + 16].try_into().unwrap();
+                let v = (u128::from_le_bytes(b) & ((1u128 << (8 * PATCH)) - 1)).to_le_bytes();
+                self.rows[r][..16].copy_from_slice(&v);
+                self.rows[r][16..].copy_from_slice(&v);
+                continue;
+            }
+            let t: &[u8; PATCH] = img.data[o..o + PATCH].try_into().unwrap();
+            for (c, &v) in t.iter().enumerate() {
+                self.lanes[r * PATCH + c] = [v as u16; LANES];
             }
         }
     }

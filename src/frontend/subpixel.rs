@@ -103,12 +103,18 @@ fn residual_moments(
         return None;
     }
     let mask: [f32; W] = std::array::from_fn(|c| if c < PATCH { 1.0 } else { 0.0 });
+    // the 12 rows the samples span, converted once (each row serves two patch rows)
+    let mut rows = [[0f32; W + 1]; PATCH + 1];
+    for (j, row) in rows.iter_mut().enumerate() {
+        let o = dst.index(ix - HALF, iy - HALF + j as i32);
+        let src: &[u8; W + 1] = dst.data[o..o + W + 1].try_into().unwrap();
+        for c in 0..W + 1 {
+            row[c] = src[c] as f32;
+        }
+    }
     let (mut b0, mut b1, mut b2) = ([0f32; W], [0f32; W], [0f32; W]);
     for r in 0..PATCH {
-        let o0 = dst.index(ix - HALF, iy - HALF + r as i32);
-        let r0: &[u8; W + 1] = dst.data[o0..o0 + W + 1].try_into().unwrap();
-        let o1 = o0 + dst.stride;
-        let r1: &[u8; W + 1] = dst.data[o1..o1 + W + 1].try_into().unwrap();
+        let (r0, r1) = (&rows[r], &rows[r + 1]);
         let k = r * W;
         let (tt, ggx, ggy): (&[f32; W], &[f32; W], &[f32; W]) = (
             t[k..k + W].try_into().unwrap(),
@@ -116,10 +122,7 @@ fn residual_moments(
             gy[k..k + W].try_into().unwrap(),
         );
         for c in 0..W {
-            let v = w00 * r0[c] as f32
-                + w01 * r0[c + 1] as f32
-                + w10 * r1[c] as f32
-                + w11 * r1[c + 1] as f32;
+            let v = w00 * r0[c] + w01 * r0[c + 1] + w10 * r1[c] + w11 * r1[c + 1];
             let e = (v - tt[c]) * mask[c];
             b0[c] += ggx[c] * e;
             b1[c] += ggy[c] * e;
