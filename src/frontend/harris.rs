@@ -380,13 +380,22 @@ fn forstner_window(img: &[u8], w: usize, h: usize, cx: i32, cy: i32) -> Option<(
     if cx - r < 1 || cy - r < 1 || cx + r + 1 >= w as i32 || cy + r + 1 >= h as i32 {
         return None;
     }
-    let at = |x: i32, y: i32| img[y as usize * w + x as usize] as f64;
-    let (mut a, mut b, mut c, mut bx, mut by) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    // twice the central differences, in integers (no conversion per pixel): the sums of
+    // the halves are these / 4, exactly (every term and partial sum is a small multiple
+    // of 1/4), so the result is the one a float loop gives
+    const N: usize = 2 * FORSTNER_R as usize + 1;
+    let row = |y: i32| -> &[u8; N + 2] {
+        let o = y as usize * w + (cx - r - 1) as usize;
+        img[o..o + N + 2].try_into().unwrap()
+    };
+    let (mut a, mut b, mut c, mut bx, mut by) = (0i32, 0i32, 0i32, 0i32, 0i32);
     for y in cy - r..=cy + r {
-        for x in cx - r..=cx + r {
-            let gx = 0.5 * (at(x + 1, y) - at(x - 1, y));
-            let gy = 0.5 * (at(x, y + 1) - at(x, y - 1));
-            let (dx, dy) = ((x - cx) as f64, (y - cy) as f64);
+        let (up, mid, down) = (row(y - 1), row(y), row(y + 1));
+        let dy = y - cy;
+        for i in 0..N {
+            let gx = mid[i + 2] as i32 - mid[i] as i32;
+            let gy = down[i + 1] as i32 - up[i + 1] as i32;
+            let dx = i as i32 - r;
             a += gx * gx;
             b += gx * gy;
             c += gy * gy;
@@ -394,6 +403,7 @@ fn forstner_window(img: &[u8], w: usize, h: usize, cx: i32, cy: i32) -> Option<(
             by += gx * gy * dx + gy * gy * dy;
         }
     }
+    let [a, b, c, bx, by] = [a, b, c, bx, by].map(|v| v as f64 * 0.25);
     let det = a * c - b * b;
     if !(det > 1e-6 * (a + c) * (a + c)) {
         return None;
