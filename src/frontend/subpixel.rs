@@ -19,27 +19,26 @@ pub fn refine(src: &Padded, tx: i32, ty: i32, dst: &Padded, x: i32, y: i32) -> O
     let mut t = [0f32; LEN];
     let mut gx = [0f32; LEN];
     let mut gy = [0f32; LEN];
-    for r in 0..PATCH {
-        let o = src.index(tx - HALF - 1, ty - HALF + r as i32);
-        let row = &src.data[o..o + PATCH + 2];
-        let up = &src.data[o - src.stride + 1..o - src.stride + 1 + PATCH];
-        let down = &src.data[o + src.stride + 1..o + src.stride + 1 + PATCH];
-        let k = r * W;
-        for c in 0..PATCH {
-            t[k + c] = row[c + 1] as f32;
-            gx[k + c] = 0.5 * (row[c + 2] as f32 - row[c] as f32);
-            gy[k + c] = 0.5 * (down[c] as f32 - up[c] as f32);
-        }
-    }
-    // per-column sums (vectorised), then across the columns
+    // whole rows of W lanes (the padding lanes masked to 0) and per-column sums of the
+    // normal matrix, so that both vectorise; the columns are summed after
+    let mask: [f32; W] = std::array::from_fn(|c| if c < PATCH { 1.0 } else { 0.0 });
     let mut acc = [[0f32; W]; 5];
     for r in 0..PATCH {
+        let o = src.index(tx - HALF - 1, ty - HALF + r as i32);
+        let s = src.stride;
+        let row: &[u8; W + 2] = src.data[o..o + W + 2].try_into().unwrap();
+        let up: &[u8; W] = src.data[o - s + 1..o - s + 1 + W].try_into().unwrap();
+        let down: &[u8; W] = src.data[o + s + 1..o + s + 1 + W].try_into().unwrap();
         let k = r * W;
-        let (ggx, ggy): (&[f32; W], &[f32; W]) = (
-            gx[k..k + W].try_into().unwrap(),
-            gy[k..k + W].try_into().unwrap(),
+        let (tt, ggx, ggy): (&mut [f32; W], &mut [f32; W], &mut [f32; W]) = (
+            (&mut t[k..k + W]).try_into().unwrap(),
+            (&mut gx[k..k + W]).try_into().unwrap(),
+            (&mut gy[k..k + W]).try_into().unwrap(),
         );
         for c in 0..W {
+            tt[c] = row[c + 1] as f32 * mask[c];
+            ggx[c] = 0.5 * (row[c + 2] as f32 - row[c] as f32) * mask[c];
+            ggy[c] = 0.5 * (down[c] as f32 - up[c] as f32) * mask[c];
             acc[0][c] += ggx[c] * ggx[c];
             acc[1][c] += ggx[c] * ggy[c];
             acc[2][c] += ggy[c] * ggy[c];
