@@ -9,7 +9,7 @@
 
 use super::image::{PATCH_LEN, Padded};
 use super::sad::{Best, CostMap, LANES, Wide, sad16_rows};
-use super::subpixel::refine;
+use super::subpixel::Refiner;
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, RadialCamera};
 use nalgebra::{Matrix3, Vector2, Vector3};
@@ -157,6 +157,7 @@ fn search_curve(
 pub struct StereoMatcher {
     map: CostMap,
     wide: Wide,
+    refiner: Refiner,
 }
 
 /// A stereo match: the right pixel of a left pixel.
@@ -171,6 +172,7 @@ impl Default for StereoMatcher {
         StereoMatcher {
             map: CostMap::default(),
             wide: Wide::default(),
+            refiner: Refiner::default(),
         }
     }
 }
@@ -250,7 +252,10 @@ impl StereoMatcher {
                 return Err(StereoReject::Discontinuity);
             }
         }
-        let r = refine(left, lx, ly, right, best.x, best.y).ok_or(StereoReject::Refine)?;
+        let r = self
+            .refiner
+            .refine(left, lx, ly, right, best.x, best.y)
+            .ok_or(StereoReject::Refine)?;
         Ok(StereoMatch {
             right: [r[0] + ox, r[1] + oy],
             cost: best.cost,

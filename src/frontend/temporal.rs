@@ -6,7 +6,7 @@ use super::RelativeMotion;
 use super::image::{PATCH_LEN, Padded};
 use super::sad::{CostMap, Wide};
 use super::stereo::{MatchLimits, StereoReject, neighbours_consistent};
-use super::subpixel::refine;
+use super::subpixel::Refiner;
 use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
 use nalgebra::Vector3;
@@ -38,6 +38,7 @@ pub fn predict(cal: &StereoCalibration, m: &RelativeMotion, f: &Feature) -> Opti
 pub struct TemporalMatcher {
     map: CostMap,
     wide: Wide,
+    refiner: Refiner,
 }
 
 impl Default for TemporalMatcher {
@@ -45,6 +46,7 @@ impl Default for TemporalMatcher {
         TemporalMatcher {
             map: CostMap::default(),
             wide: Wide::default(),
+            refiner: Refiner::default(),
         }
     }
 }
@@ -100,7 +102,10 @@ impl TemporalMatcher {
                 return Err(StereoReject::Discontinuity);
             }
         }
-        let p = refine(prev, tx, ty, cur, best.x, best.y).ok_or(StereoReject::Refine)?;
+        let p = self
+            .refiner
+            .refine(prev, tx, ty, cur, best.x, best.y)
+            .ok_or(StereoReject::Refine)?;
         Ok([p[0] + ox, p[1] + oy])
     }
 }
