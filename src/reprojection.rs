@@ -488,9 +488,9 @@ pub fn add_track_information<C: CameraModel>(
     sigma: f64,
     gram: &mut Gram,
 ) -> Result<f64, Reject> {
-    let m = obs.len();
     let s = 1.0 / sigma;
-    let mut rows = [EpochRows::ZERO; WINDOW];
+    // filled as formed, not zeroed first: 4.7 KB per track and pass otherwise
+    let mut rows = heapless::Vec::<EpochRows, WINDOW>::new();
     // the track's columns as runs of consecutive columns: its free poses, then the
     // calibration with the right-hand side
     let mut runs = [(0usize, 0usize); WINDOW + 1];
@@ -505,11 +505,11 @@ pub fn add_track_information<C: CameraModel>(
                 nr += 1;
             }
         }
-        rows[j] = EpochRows::new(cal, &poses[j], o, point, s)?;
+        rows.push(EpochRows::new(cal, &poses[j], o, point, s)?).ok();
     }
     runs[nr] = (CALIB, NA);
     let runs = &runs[..=nr];
-    let rows = &rows[..m];
+    let rows = &rows[..];
     // H_PᵀH_P, and HᵀH_P by global column (unwhitened H_P: the projector does not depend
     // on its scale), turned into W = HᵀH_P·L⁻ᵀ in place below
     let mut a = Matrix3::<f64>::zeros();
