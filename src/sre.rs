@@ -315,8 +315,10 @@ fn linearise<C: CameraModel>(
         SMatrix::<f64, 2, 8>::zeros(),
     );
     for (i, &(a, b, c)) in triples.iter().enumerate() {
-        if angle(&v[a].ray, &v[b].ray) < geo.min_parallax
-            || angle(&v[c].ray, &v[b].ray) < geo.min_parallax
+        // an angle is never below a gate of 0 (the paper preset's): two atan2 spared
+        if geo.min_parallax > 0.0
+            && (angle(&v[a].ray, &v[b].ray) < geo.min_parallax
+                || angle(&v[c].ray, &v[b].ray) < geo.min_parallax)
         {
             return Err(Reject::Parallax);
         }
@@ -469,31 +471,55 @@ impl Frames {
         }
     }
 
+    /// The ray of view `v` (n') at the pixels `z`.
+    #[inline(always)]
+    fn ray<C: CameraModel>(
+        &self,
+        cal: &StereoCalibration<C>,
+        z: &Pixels,
+        v: usize,
+    ) -> Vector3<f64> {
+        let (cam, k) = if v % 2 == 1 {
+            (&cal.right, 2)
+        } else {
+            (&cal.left, 0)
+        };
+        let o = if v < 2 { 4 } else { 0 };
+        self.rot[v] * cam.unproject_ray(&Vector2::new(z[o + k], z[o + k + 1]))
+    }
+
+    /// The four λ of h, in [`LAMBDAS`] order, from the four rays.
+    #[inline(always)]
+    fn lambdas(&self, rays: &[Vector3<f64>; 4]) -> [f64; 4] {
+        core::array::from_fn(|i| self.lambda(rays, LAMBDAS[i]))
+    }
+
+    #[inline(always)]
+    fn lambda(&self, rays: &[Vector3<f64>; 4], (a, b): (usize, usize)) -> f64 {
+        let (ra, rb) = (&rays[a], &rays[b]);
+        let d = self.centre[a] - self.centre[b];
+        let (ab, aa, bb) = (ra.dot(rb), ra.dot(ra), rb.dot(rb));
+        d.dot(&(ra * ab - rb * aa)) / (ab * ab - aa * bb)
+    }
+
     /// h of [`sre_rows`] (same arithmetic) without Jacobians or gates: what the
     /// curvature's finite differences evaluate 21 times per correspondence.
     fn h<C: CameraModel>(&self, cal: &StereoCalibration<C>, z: &Pixels) -> Vector2<f64> {
-        let rays: [Vector3<f64>; 4] = core::array::from_fn(|v| {
-            let (cam, k) = if v % 2 == 1 {
-                (&cal.right, 2)
-            } else {
-                (&cal.left, 0)
-            };
-            let o = if v < 2 { 4 } else { 0 };
-            self.rot[v] * cam.unproject_ray(&Vector2::new(z[o + k], z[o + k + 1]))
-        });
-        let lam = |a: usize, b: usize| {
-            let (ra, rb) = (&rays[a], &rays[b]);
-            let d = self.centre[a] - self.centre[b];
-            let (ab, aa, bb) = (ra.dot(rb), ra.dot(ra), rb.dot(rb));
-            d.dot(&(ra * ab - rb * aa)) / (ab * ab - aa * bb)
-        };
-        const LP: usize = 0;
-        const RP: usize = 1;
-        const LC: usize = 2;
-        const RC: usize = 3;
-        Vector2::new(lam(RC, LC) - lam(LP, LC), lam(LP, RP) - lam(RC, RP))
+        let rays: [Vector3<f64>; 4] = core::array::from_fn(|v| self.ray(cal, z, v));
+        h_of(&self.lambdas(&rays))
     }
 }
+
+/// The λ_b(a) of h as (a, b), views in the order L_k−1, R_k−1, L_k, R_k: SRE-1 is
+/// λ(R_k, L_k) − λ(L_k−1, L_k), SRE-2 λ(L_k−1, R_k−1) − λ(R_k, R_k−1).
+const LAMBDAS: [(usize, usize); 4] = [(3, 2), (0, 2), (0, 1), (3, 1)];
+
+fn h_of(l: &[f64; 4]) -> Vector2<f64> {
+    Vector2::new(l[0] - l[1], l[2] - l[3])
+}
+
+/// The view whose ray pixel `i` of [`Pixels`] (current L, R, then previous L, R) moves.
+const VIEW_OF_PIXEL: [usize; 8] = [2, 2, 3, 3, 0, 0, 1, 1];
 
 /// ½σ²·tr(P_T ∇²_z h) by central second differences: the trace over all 8 pixel axes
 /// minus that over the 2 directions normal to h = 0 (the rows of B).
@@ -506,25 +532,43 @@ fn curvature_bias<C: CameraModel>(
     sigma: f64,
 ) -> Result<Vector2<f64>, Reject> {
     let frames = Frames::new(cal, prev, cur);
-    let h = |zz: &Pixels| -> Result<Vector2<f64>, Reject> {
-        let h = frames.h(cal, zz);
-        // what the gates of sre_rows, opened wide, still refuse
+    // what the gates of sre_rows, opened wide, still refuse
+    let finite = |h: Vector2<f64>| -> Result<Vector2<f64>, Reject> {
         if h.iter().all(|x| x.is_finite()) {
             Ok(h)
         } else {
             Err(Reject::Depth)
         }
     };
-    let h0 = h(z)?;
+    let h = |zz: &Pixels| finite(frames.h(cal, zz));
+    let rays: [Vector3<f64>; 4] = core::array::from_fn(|v| frames.ray(cal, z, v));
+    let lams = frames.lambdas(&rays);
+    let h0 = finite(h_of(&lams))?;
     let e = 0.05; // px: well inside the curvature scale, well above rounding
     let second = |dir: &[f64; 8]| -> Result<Vector2<f64>, Reject> {
         let zp: Pixels = core::array::from_fn(|i| z[i] + e * dir[i]);
         let zm: Pixels = core::array::from_fn(|i| z[i] - e * dir[i]);
         Ok((h(&zp)? - h0 * 2.0 + h(&zm)?) / (e * e))
     };
+    // along a pixel axis only that pixel's ray moves, and only the two λ that use it:
+    // the same arithmetic as `second`, with the rest of h taken from the centre point
+    let moved = |i: usize, zi: f64| -> Result<Vector2<f64>, Reject> {
+        let v = VIEW_OF_PIXEL[i];
+        let mut zz = *z;
+        zz[i] = zi;
+        let mut r = rays;
+        r[v] = frames.ray(cal, &zz, v);
+        let mut l = lams;
+        for (k, &(a, b)) in LAMBDAS.iter().enumerate() {
+            if a == v || b == v {
+                l[k] = frames.lambda(&r, (a, b));
+            }
+        }
+        finite(h_of(&l))
+    };
     let mut trace = Vector2::zeros();
     for j in 0..8 {
-        trace += second(&core::array::from_fn(|i| if i == j { 1.0 } else { 0.0 }))?;
+        trace += (moved(j, z[j] + e)? - h0 * 2.0 + moved(j, z[j] - e)?) / (e * e);
     }
     let q = b.transpose().qr().q();
     for j in 0..2 {
