@@ -172,9 +172,10 @@ struct ViewJ {
     cen_b: SMatrix<f64, 3, 2>,
 }
 
-/// The four views, in the order L_k−1, R_k−1, L_k, R_k.
+/// The four views, in the order L_k−1, R_k−1, L_k, R_k; their state Jacobians only
+/// with `J` (zero otherwise).
 #[inline(always)]
-fn views_sparse<C: CameraModel>(
+fn views_sparse<C: CameraModel, const J: bool>(
     cal: &StereoCalibration<C>,
     prev: &Pose,
     cur: &Pose,
@@ -183,13 +184,13 @@ fn views_sparse<C: CameraModel>(
 ) -> [ViewJ; 4] {
     // each view is formed in place (through `array::from_fn` it was formed aside and
     // copied: 2 KB per correspondence and pass)
-    let view = |v| view_j(cal, prev, cur, zcur, zprev, v);
+    let view = |v| view_j::<C, J>(cal, prev, cur, zcur, zprev, v);
     [view(0), view(1), view(2), view(3)]
 }
 
 /// View `v` of [`views_sparse`].
 #[inline(always)]
-fn view_j<C: CameraModel>(
+fn view_j<C: CameraModel, const J: bool>(
     cal: &StereoCalibration<C>,
     prev: &Pose,
     cur: &Pose,
@@ -218,12 +219,19 @@ fn view_j<C: CameraModel>(
         Matrix3::zeros(),
         SMatrix::<f64, 3, 2>::zeros(),
     );
+    let (mut ray_th, mut ray_k) = (Matrix3::zeros(), SMatrix::<f64, 3, NI>::zeros());
     if right {
-        ray_rot = -c_cam * skew(&un.ray);
         centre += pose.rot * cal.baseline;
-        cen_th = -pose.rot * skew(&cal.baseline);
-        cen_b.set_column(0, &pose.rot.column(1));
-        cen_b.set_column(1, &pose.rot.column(2));
+    }
+    if J {
+        if right {
+            ray_rot = -c_cam * skew(&un.ray);
+            cen_th = -pose.rot * skew(&cal.baseline);
+            cen_b.set_column(0, &pose.rot.column(1));
+            cen_b.set_column(1, &pose.rot.column(2));
+        }
+        ray_th = -pose.rot * skew(&(pose.rot.transpose() * ray));
+        ray_k = c_cam * un.d_param;
     }
     ViewJ {
         ray,
@@ -232,8 +240,8 @@ fn view_j<C: CameraModel>(
         pc,
         kc: CAL + if right { NI } else { 0 },
         zi: zc + k,
-        ray_th: -pose.rot * skew(&(pose.rot.transpose() * ray)),
-        ray_k: c_cam * un.d_param,
+        ray_th,
+        ray_k,
         ray_z: c_cam * un.d_pixel,
         ray_rot,
         cen_th,
@@ -255,24 +263,34 @@ fn add_block<const K: usize>(
     }
 }
 
-/// λ_b(a) with O_a − O_b, as value and 1×(LOCAL) / 1×8 gradients, from the blocks.
+/// λ_b(a) with O_a − O_b, as value and 1×(LOCAL) / 1×8 gradients, from the blocks (the
+/// state gradient zero unless `J`).
 #[inline(always)]
-fn lambda_sparse(v: &[ViewJ; 4], a: usize, b: usize) -> (f64, [f64; LOCAL], [f64; 8]) {
+fn lambda_sparse<const J: bool>(
+    v: &[ViewJ; 4],
+    a: usize,
+    b: usize,
+) -> (f64, [f64; LOCAL], [f64; 8]) {
     let (va, vb) = (&v[a], &v[b]);
     let (lam, g) = lambda(&va.ray, &vb.ray, &(va.centre - vb.centre));
     let mut row = [0.0; LOCAL];
     let mut rz = [0.0; 8];
     for (w, gw) in [(va, &g[0]), (vb, &g[1])] {
-        add_block(&mut row, w.pc, gw, &w.ray_th);
-        add_block(&mut row, w.kc, gw, &w.ray_k);
-        if w.right {
-            add_block(&mut row, CAL + 2 * NI + 2, gw, &w.ray_rot);
+        if J {
+            add_block(&mut row, w.pc, gw, &w.ray_th);
+            add_block(&mut row, w.kc, gw, &w.ray_k);
+            if w.right {
+                add_block(&mut row, CAL + 2 * NI + 2, gw, &w.ray_rot);
+            }
         }
         let pz = gw * w.ray_z;
         rz[w.zi] += pz[0];
         rz[w.zi + 1] += pz[1];
     }
     for (w, sign) in [(va, 1.0), (vb, -1.0)] {
+        if !J {
+            break;
+        }
         let gs = g[2] * sign;
         for k in 0..3 {
             row[w.pc + 3 + k] += gs[k];
@@ -293,8 +311,10 @@ struct Linearised {
     b: SMatrix<f64, 2, 8>,
 }
 
+/// With `J`, the state Jacobian too (else it is left zero): the Gauss–Helmert foot-point
+/// steps before the last need only h and B.
 #[inline(always)]
-fn linearise<C: CameraModel>(
+fn linearise<C: CameraModel, const J: bool>(
     cal: &StereoCalibration<C>,
     prev: &Pose,
     cur: &Pose,
@@ -306,7 +326,7 @@ fn linearise<C: CameraModel>(
     const RP: usize = 1;
     const LC: usize = 2;
     const RC: usize = 3;
-    let v = views_sparse(cal, prev, cur, zcur, zprev);
+    let v = views_sparse::<C, J>(cal, prev, cur, zcur, zprev);
     // SRE-1 (b = L_k: a = R_k, c = L_k−1), SRE-2 (b = R_k−1: a = L_k−1, c = R_k)
     let triples = [(RC, LC, LP), (LP, RP, RC)];
     let (mut h, mut j, mut bm) = (
@@ -322,8 +342,8 @@ fn linearise<C: CameraModel>(
         {
             return Err(Reject::Parallax);
         }
-        let (la, ja, za) = lambda_sparse(&v, a, b);
-        let (lc, jc, zc) = lambda_sparse(&v, c, b);
+        let (la, ja, za) = lambda_sparse::<J>(&v, a, b);
+        let (lc, jc, zc) = lambda_sparse::<J>(&v, c, b);
         let scale = v[b].ray.norm();
         for l in [la, lc] {
             if !(l * scale > geo.min_depth && l * scale < geo.max_depth) {
@@ -331,8 +351,10 @@ fn linearise<C: CameraModel>(
             }
         }
         h[i] = la - lc;
-        for k in 0..LOCAL {
-            j[(i, k)] = ja[k] - jc[k];
+        if J {
+            for k in 0..LOCAL {
+                j[(i, k)] = ja[k] - jc[k];
+            }
         }
         for k in 0..8 {
             bm[(i, k)] = za[k] - zc[k];
@@ -379,7 +401,7 @@ pub fn sre_rows<C: CameraModel>(
     sigma: f64,
     geo: &Geometry,
 ) -> Result<SreRows, Reject> {
-    let lin = linearise(cal, prev, cur, zcur, zprev, geo)?;
+    let lin = linearise::<C, true>(cal, prev, cur, zcur, zprev, geo)?;
     let l_inv = whitener(&lin, sigma)?;
     let h = lin.h;
     Ok(whitened(lin, &l_inv, h))
@@ -418,7 +440,11 @@ pub fn gauss_helmert_rows<C: CameraModel>(
     // each step whitens once: the rows only for the last
     for it in 0..=projections {
         let (zc, zp) = split(zhat);
-        let lin = linearise(cal, prev, cur, &zc, &zp, geo)?;
+        let lin = if it < projections {
+            linearise::<C, false>(cal, prev, cur, &zc, &zp, geo)?
+        } else {
+            linearise::<C, true>(cal, prev, cur, &zc, &zp, geo)?
+        };
         let l_inv = whitener(&lin, sigma)?;
         let dz = nalgebra::SVector::<f64, 8>::from_fn(|j, _| z[j] - zhat[j]);
         let w = lin.h + lin.b * dz;
@@ -600,14 +626,14 @@ mod tests {
         };
         let (zc, zp) = ([310.0, 190.0, 288.0, 191.0], [305.0, 195.0, 284.0, 196.0]);
         let (rays, cen) = views(&cal, &prev, &cur, &zc, &zp);
-        let v = views_sparse(&cal, &prev, &cur, &zc, &zp);
+        let v = views_sparse::<_, true>(&cal, &prev, &cur, &zc, &zp);
         for a in 0..4 {
             for b in 0..4 {
                 if a == b {
                     continue;
                 }
                 let (l0, j0, z0) = lambda_j(&rays, &cen, a, b);
-                let (l1, j1, z1) = lambda_sparse(&v, a, b);
+                let (l1, j1, z1) = lambda_sparse::<true>(&v, a, b);
                 assert_eq!(l0, l1);
                 for k in 0..LOCAL {
                     assert!(
