@@ -144,20 +144,21 @@ pub fn triangulate_from<C: CameraModel>(
     for (o, vs) in obs.iter().zip(all) {
         for (cam, v) in vs.iter().enumerate() {
             let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
-            let p = Matrix3::identity() - d * d.transpose();
-            a += p;
-            b += p * v.centre;
+            if start.is_none() {
+                // the midpoint's normal equations, only for a cold start
+                let p = Matrix3::identity() - d * d.transpose();
+                a += p;
+                b += p * v.centre;
+            }
             dirs[nd] = d;
             nd += 1;
         }
     }
-    let mut max_cos_par = 1.0f64;
-    for i in 0..nd {
-        for k in i + 1..nd {
-            max_cos_par = max_cos_par.min(dirs[i].dot(&dirs[k]));
-        }
-    }
-    if !(max_cos_par < geo.min_parallax.cos()) {
+    // one pair of rays wide enough apart suffices (the first, the stereo pair of the
+    // first epoch, mostly is): stop at it rather than take the widest of all pairs
+    let cos_min = geo.min_parallax.cos();
+    let wide = (0..nd).any(|i| (i + 1..nd).any(|k| dirs[i].dot(&dirs[k]) < cos_min));
+    if !wide {
         return Err(Reject::Parallax);
     }
     let mut point = match start {
