@@ -40,6 +40,28 @@ pub trait CameraModel: Clone + Send + 'static {
     fn project_point(&self, point: &Vector3<f64>) -> Option<(Vector2<f64>, SMatrix<f64, 2, 3>)> {
         self.project(point).map(|p| (p.pixel, p.d_point))
     }
+    /// [`project_point`](Self::project_point) of `p` by `self` and of `q` by `other`, the
+    /// same results: the two views of a stereo pair. A model may interleave the two (a
+    /// projection is a chain of dependent operations: two at once fill the pipeline).
+    #[allow(clippy::type_complexity)]
+    fn project_point_pair(
+        &self,
+        p: &Vector3<f64>,
+        other: &Self,
+        q: &Vector3<f64>,
+    ) -> [Option<(Vector2<f64>, SMatrix<f64, 2, 3>)>; 2] {
+        [self.project_point(p), other.project_point(q)]
+    }
+    /// [`project`](Self::project) of `p` by `self` and of `q` by `other`, as
+    /// [`project_point_pair`](Self::project_point_pair).
+    fn project_pair(
+        &self,
+        p: &Vector3<f64>,
+        other: &Self,
+        q: &Vector3<f64>,
+    ) -> [Option<Projection>; 2] {
+        [self.project(p), other.project(q)]
+    }
     fn params(&self) -> Intrinsics;
     /// Apply a correction δ to the internal parameters (x ← x + δ).
     fn retract(&mut self, delta: &Intrinsics);
@@ -161,8 +183,6 @@ impl RadialCamera {
     /// ρ² = |w|²/f0², K(ρ²) and K'(ρ²) there (Newton-type iteration on λ(1 − K(λ²u)) = 1,
     /// u = |m|²/f0²). `None` beyond the fold of the radial map.
     fn distort(&self, m: &Vector2<f64>, s2: f64) -> Option<Distorted> {
-        let u = m.norm_squared() * s2;
-        let (q1, q2, q3) = (self.p[3], self.p[4], self.p[5]);
         // Projections dominate an epoch's time, and they are chains of dependent
         // divisions: solve for the scale λ (no square root, no division by the radius),
         // start from the inverse series to third order (its error is O(K⁴), under a
@@ -171,52 +191,153 @@ impl RadialCamera {
         // on the residual before stepping, which costs nothing, rather than on the step
         // after it, which costs one more iteration. |φ/φ'| is the distance to the root:
         // λ to 10⁻¹², w to 10⁻¹² of the radius.
+        let (u, series) = self.scale_start(m, s2);
+        // near the fold the series may overshoot it: the first-order inverse does not
+        self.solve_scale(m, u, series)
+            .or_else(|| self.solve_scale(m, u, 1.0 + self.radial(u).0))
+    }
+
+    /// The start of [`distort`](Self::distort): u = |m|²/f0² and the series start.
+    #[inline(always)]
+    fn scale_start(&self, m: &Vector2<f64>, s2: f64) -> (f64, f64) {
+        let u = m.norm_squared() * s2;
+        let (q1, q2, q3) = (self.p[3], self.p[4], self.p[5]);
         let a2 = 3.0 * q1 * q1 + q2;
         let a3 = q1 * (12.0 * q1 * q1 + 8.0 * q2) + q3;
-        let series = 1.0 + u * (q1 + u * (a2 + u * a3));
-        let solve = |mut l: f64| {
-            for _ in 0..30 {
-                let x = l * l * u;
-                let (k, dk) = self.radial(x);
-                let phi = l * (1.0 - k) - 1.0;
-                let dphi = 1.0 - k - 2.0 * x * dk;
-                if !(dphi > 1e-6) {
-                    return None;
-                }
-                if phi.abs() <= 1e-12 * dphi {
-                    return Some(Distorted {
-                        w: m * l,
-                        rho2: x,
-                        k,
-                        dk,
-                    });
-                }
-                // φ'' = −(6·K' + 4·x·K'')·λ·u
-                let ddphi = -(6.0 * dk + 4.0 * x * (2.0 * q2 + 6.0 * x * q3)) * l * u;
-                l -= 2.0 * phi * dphi / (2.0 * dphi * dphi - phi * ddphi);
-                if !(l > 0.0) {
-                    return None;
+        (u, 1.0 + u * (q1 + u * (a2 + u * a3)))
+    }
+
+    /// The iteration of [`distort`](Self::distort) from the scale `l`.
+    fn solve_scale(&self, m: &Vector2<f64>, u: f64, mut l: f64) -> Option<Distorted> {
+        for _ in 0..30 {
+            match self.scale_step(m, u, l) {
+                Scale::Next(n) => l = n,
+                Scale::Done(d) => return Some(d),
+                Scale::Failed => return None,
+            }
+        }
+        None
+    }
+
+    /// One pass of the iteration: converged at `l`, failed, or the next λ.
+    #[inline(always)]
+    fn scale_step(&self, m: &Vector2<f64>, u: f64, l: f64) -> Scale {
+        let (q2, q3) = (self.p[4], self.p[5]);
+        let x = l * l * u;
+        let (k, dk) = self.radial(x);
+        let phi = l * (1.0 - k) - 1.0;
+        let dphi = 1.0 - k - 2.0 * x * dk;
+        if !(dphi > 1e-6) {
+            return Scale::Failed;
+        }
+        if phi.abs() <= 1e-12 * dphi {
+            return Scale::Done(Distorted {
+                w: m * l,
+                rho2: x,
+                k,
+                dk,
+            });
+        }
+        // φ'' = −(6·K' + 4·x·K'')·λ·u
+        let ddphi = -(6.0 * dk + 4.0 * x * (2.0 * q2 + 6.0 * x * q3)) * l * u;
+        let l = l - 2.0 * phi * dphi / (2.0 * dphi * dphi - phi * ddphi);
+        if !(l > 0.0) {
+            return Scale::Failed;
+        }
+        Scale::Next(l)
+    }
+
+    /// [`distort`](Self::distort) of `m` by `self` and `n` by `other` in lockstep: the
+    /// two iterations are independent, and interleaved they overlap in the pipeline.
+    #[inline(always)]
+    fn distort_pair(
+        &self,
+        m: &Vector2<f64>,
+        other: &Self,
+        n: &Vector2<f64>,
+        s2: [f64; 2],
+    ) -> [Option<Distorted>; 2] {
+        let cams = [self, other];
+        let pts = [m, n];
+        let (ua, la) = self.scale_start(m, s2[0]);
+        let (ub, lb) = other.scale_start(n, s2[1]);
+        let u = [ua, ub];
+        let mut st = [Scale::Next(la), Scale::Next(lb)];
+        for _ in 0..30 {
+            let mut running = false;
+            for i in 0..2 {
+                if let Scale::Next(l) = st[i] {
+                    st[i] = cams[i].scale_step(pts[i], u[i], l);
+                    running |= matches!(st[i], Scale::Next(_));
                 }
             }
-            None
-        };
-        // near the fold the series may overshoot it: the first-order inverse does not
-        solve(series).or_else(|| solve(1.0 + self.radial(u).0))
+            if !running {
+                break;
+            }
+        }
+        core::array::from_fn(|i| match st[i] {
+            Scale::Done(d) => Some(d),
+            // out of passes from the series start, or failed there: as `distort`
+            _ => {
+                let c = cams[i];
+                c.solve_scale(pts[i], u[i], 1.0 + c.radial(u[i]).0)
+            }
+        })
     }
 
     /// What projecting a camera-frame point shares between [`CameraModel::project`] and
     /// [`CameraModel::project_point`]: the normalised point, the observed offset w, the
     /// inverse of ∂m/∂w, ∂m/∂q and ∂m/∂point.
     fn forward(&self, point: &Vector3<f64>) -> Option<Forward> {
+        let n = self.normalise(point)?;
+        let d = self.distort(&(n.xn * self.f()), n.s2)?;
+        self.forward_from(&n, d)
+    }
+
+    /// [`forward`](Self::forward) of `p` by `self` and `q` by `other`, interleaved.
+    #[inline(always)]
+    fn forward_pair(
+        &self,
+        p: &Vector3<f64>,
+        other: &Self,
+        q: &Vector3<f64>,
+    ) -> [Option<Forward>; 2] {
+        let (Some(np), Some(nq)) = (self.normalise(p), other.normalise(q)) else {
+            return [self.forward(p), other.forward(q)];
+        };
+        let [dp, dq] = self.distort_pair(
+            &(np.xn * self.f()),
+            other,
+            &(nq.xn * other.f()),
+            [np.s2, nq.s2],
+        );
+        [
+            dp.and_then(|d| self.forward_from(&np, d)),
+            dq.and_then(|d| other.forward_from(&nq, d)),
+        ]
+    }
+
+    /// The normalised point, 1/z and 1/f0²; `None` behind the camera.
+    #[inline(always)]
+    fn normalise(&self, point: &Vector3<f64>) -> Option<Normalised> {
         let z = point.z;
         if !(z > 1e-9) {
             return None;
         }
-        let f = self.f();
         let iz = 1.0 / z;
-        let xn = Vector2::new(point.x * iz, point.y * iz);
-        let s2 = 1.0 / (self.f0 * self.f0);
-        let Distorted { w, rho2, k, dk } = self.distort(&(xn * f), s2)?;
+        Some(Normalised {
+            xn: Vector2::new(point.x * iz, point.y * iz),
+            iz,
+            s2: 1.0 / (self.f0 * self.f0),
+        })
+    }
+
+    /// [`forward`](Self::forward) once the observed offset is known.
+    #[inline(always)]
+    fn forward_from(&self, n: &Normalised, d: Distorted) -> Option<Forward> {
+        let (xn, iz, s2) = (n.xn, n.iz, n.s2);
+        let Distorted { w, rho2, k, dk } = d;
+        let f = self.f();
         // ∂m/∂w = g·I − c·w·wᵀ inverts in closed form (Sherman–Morrison), one division
         let (g, c) = (1.0 - k, 2.0 * dk * s2);
         let d = g - c * w.norm_squared();
@@ -249,7 +370,23 @@ impl RadialCamera {
     }
 }
 
+/// The start of [`RadialCamera::forward`].
+struct Normalised {
+    xn: Vector2<f64>,
+    iz: f64,
+    s2: f64,
+}
+
+/// One pass of the scale iteration of [`RadialCamera::distort`].
+#[derive(Clone, Copy)]
+enum Scale {
+    Next(f64),
+    Done(Distorted),
+    Failed,
+}
+
 /// The result of [`RadialCamera::distort`].
+#[derive(Clone, Copy)]
 struct Distorted {
     w: Vector2<f64>,
     rho2: f64,
@@ -297,20 +434,32 @@ impl CameraModel for RadialCamera {
         Some((self.centre() + fw.w, fw.inv * fw.dm_dpoint))
     }
 
+    fn project_point_pair(
+        &self,
+        p: &Vector3<f64>,
+        other: &Self,
+        q: &Vector3<f64>,
+    ) -> [Option<(Vector2<f64>, SMatrix<f64, 2, 3>)>; 2] {
+        let [a, b] = self.forward_pair(p, other, q);
+        let out = |c: &Self, fw: Forward| (c.centre() + fw.w, fw.inv * fw.dm_dpoint);
+        [a.map(|f| out(self, f)), b.map(|f| out(other, f))]
+    }
+
     fn project(&self, point: &Vector3<f64>) -> Option<Projection> {
-        let fw = self.forward(point)?;
-        let mut d_param = SMatrix::<f64, 2, NI>::zeros();
-        d_param.set_column(0, &(fw.inv * fw.xn));
-        d_param[(0, 1)] = 1.0;
-        d_param[(1, 2)] = 1.0;
-        d_param
-            .fixed_view_mut::<2, 3>(0, 3)
-            .copy_from(&(-fw.inv * fw.m_q));
-        Some(Projection {
-            pixel: self.centre() + fw.w,
-            d_point: fw.inv * fw.dm_dpoint,
-            d_param,
-        })
+        Some(self.projection(&self.forward(point)?))
+    }
+
+    fn project_pair(
+        &self,
+        p: &Vector3<f64>,
+        other: &Self,
+        q: &Vector3<f64>,
+    ) -> [Option<Projection>; 2] {
+        let [a, b] = self.forward_pair(p, other, q);
+        [
+            a.map(|f| self.projection(&f)),
+            b.map(|f| other.projection(&f)),
+        ]
     }
 
     fn params(&self) -> Intrinsics {
@@ -319,6 +468,25 @@ impl CameraModel for RadialCamera {
 
     fn retract(&mut self, delta: &Intrinsics) {
         self.p += delta;
+    }
+}
+
+impl RadialCamera {
+    /// [`CameraModel::project`] once [`forward`](Self::forward) is done.
+    #[inline(always)]
+    fn projection(&self, fw: &Forward) -> Projection {
+        let mut d_param = SMatrix::<f64, 2, NI>::zeros();
+        d_param.set_column(0, &(fw.inv * fw.xn));
+        d_param[(0, 1)] = 1.0;
+        d_param[(1, 2)] = 1.0;
+        d_param
+            .fixed_view_mut::<2, 3>(0, 3)
+            .copy_from(&(-fw.inv * fw.m_q));
+        Projection {
+            pixel: self.centre() + fw.w,
+            d_point: fw.inv * fw.dm_dpoint,
+            d_param,
+        }
     }
 }
 

@@ -62,14 +62,12 @@ pub fn solve_pose<C: CameraModel>(
                 continue;
             }
             let y = rt_pose * (p - pose.pos);
-            for (cam, jx) in jx.iter().enumerate() {
-                let (xc, jth) = if cam == 0 {
-                    (y, skew(&y))
-                } else {
-                    (rt * (y - cal.baseline), rt * skew(&y))
-                };
-                let c = if cam == 0 { &cal.left } else { &cal.right };
-                let Some((px, jp)) = c.project_point(&xc) else {
+            let xr = rt * (y - cal.baseline);
+            // the stereo pair at once (see `project_point_pair`)
+            let both = cal.left.project_point_pair(&y, &cal.right, &xr);
+            for (cam, (jx, pr)) in jx.iter().zip(both).enumerate() {
+                let jth = if cam == 0 { skew(&y) } else { rt * skew(&y) };
+                let Some((px, jp)) = pr else {
                     continue;
                 };
                 let e = Vector2::new(r.cur[2 * cam], r.cur[2 * cam + 1]) - px;

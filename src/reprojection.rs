@@ -169,15 +169,19 @@ pub fn triangulate_from<C: CameraModel>(
     for iter in 0..8 {
         let (mut h, mut g) = (Matrix3::zeros(), Vector3::zeros());
         chi2 = 0.0;
+        let in_range = |x: &Vector3<f64>| x.z > geo.min_depth && x.z < geo.max_depth;
         for (o, vs) in obs.iter().zip(all) {
-            for (cam, v) in vs.iter().enumerate() {
-                let xc = v.rot.transpose() * (point - v.centre);
-                if !(xc.z > geo.min_depth && xc.z < geo.max_depth) {
+            let xc = vs.map(|v| v.rot.transpose() * (point - v.centre));
+            if !in_range(&xc[0]) {
+                return Err(Reject::Depth);
+            }
+            // both views at once; the right one's is looked at after its depth check
+            let both = cal.left.project_point_pair(&xc[0], &cal.right, &xc[1]);
+            for (cam, (v, pr)) in vs.iter().zip(both).enumerate() {
+                if cam == 1 && !in_range(&xc[1]) {
                     return Err(Reject::Depth);
                 }
-                let (px, jp) = camera(cal, cam)
-                    .project_point(&xc)
-                    .ok_or(Reject::Triangulation)?;
+                let (px, jp) = pr.ok_or(Reject::Triangulation)?;
                 let jp = jp * v.rot.transpose();
                 let e = pixel(o, cam) - px;
                 h += jp.transpose() * jp;
@@ -382,10 +386,10 @@ impl EpochRows {
         let rt_pose = pose.rot.transpose();
         let y = rt_pose * (point - pose.pos);
         let sy = skew(&y);
-        let pl = cal.left.project(&y).ok_or(Reject::Depth)?;
         let rt = cal.rot_rl.transpose();
         let xr = rt * (y - cal.baseline);
-        let pr = cal.right.project(&xr).ok_or(Reject::Depth)?;
+        let [pl, pr] = cal.left.project_pair(&y, &cal.right, &xr);
+        let (pl, pr) = (pl.ok_or(Reject::Depth)?, pr.ok_or(Reject::Depth)?);
         let (el, er) = (pixel(o, 0) - pl.pixel, pixel(o, 1) - pr.pixel);
         // the right camera's point Jacobian w.r.t. the left camera frame
         let jr = pr.d_point * rt;
