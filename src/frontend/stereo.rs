@@ -78,17 +78,14 @@ impl Curve {
         let a = from
             .unproject_ray(&Vector2::new(pixel[0], pixel[1]))
             .normalize();
-        let mut curve = Curve {
-            u: [0.0; 3],
-            v: [0.0; 3],
-        };
-        for i in 0..3 {
-            let rho = rho_max * i as f64 / 2.0;
-            let (p, _) = to.project_point(&(c * (a - o * rho)))?;
-            curve.u[i] = p.x;
-            curve.v[i] = p.y;
-        }
-        Some(curve)
+        let at = |i: usize| c * (a - o * (rho_max * i as f64 / 2.0));
+        // two of the three projections interleaved (each is a chain of divisions)
+        let [p0, p1] = to.project_point_pair(&at(0), to, &at(1));
+        let (p0, p1, p2) = (p0?.0, p1?.0, to.project_point(&at(2))?.0);
+        Some(Curve {
+            u: [p0.x, p1.x, p2.x],
+            v: [p0.y, p1.y, p2.y],
+        })
     }
 
     /// v on the curve at u (quadratic through the samples; constant if they coincide).

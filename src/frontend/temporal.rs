@@ -27,9 +27,9 @@ pub struct Feature {
 pub fn predict(cal: &StereoCalibration, m: &RelativeMotion, f: &Feature) -> Option<[[f64; 2]; 2]> {
     // x_k ∝ R·a + ρ·t: the homogeneous form keeps points at infinity (ρ = 0) finite
     let x = m.rot * f.ray + m.trans * f.rho;
-    let (l, _) = cal.left.project_point(&x)?;
     let xr = cal.rot_rl.transpose() * (x - cal.baseline * f.rho);
-    let (r, _) = cal.right.project_point(&xr)?;
+    let [l, r] = cal.left.project_point_pair(&x, &cal.right, &xr);
+    let ((l, _), (r, _)) = (l?, r?);
     Some([[l.x, l.y], [r.x, r.y]])
 }
 
