@@ -14,8 +14,8 @@
 //!    left-right check); a feature that fails either step ends its track. Both matches
 //!    (and the stereo match of a new corner) are checked for a depth discontinuity
 //!    across the patch ([`stereo::neighbours_consistent`]): the patches a few px to
-//!    either side, above and below must move like the centre (occlusion edges were most
-//!    of the outlier rows on the rendered replica);
+//!    either side (in stereo also above and below) must move like the centre (occlusion
+//!    edges were most of the outlier rows on the rendered replica);
 //! 3. with a motion, rejects tracks whose left or right pixel departs from its
 //!    prediction by more than `gate_px` after removing the median departure (the
 //!    motion's own error moves all predictions alike);
@@ -121,7 +121,8 @@ pub struct Config {
     /// Largest mean SAD (grey levels) of a neighbour's best match in that check.
     pub edge_max_mean_sad: f64,
     /// The same check on temporal matches (the image motion of the neighbours), with
-    /// its own offset (0 disables it) and the same tolerance.
+    /// its own offset (0 disables it; negative: the neighbours left and right only) and
+    /// the same tolerance.
     pub temporal_edge_offset_px: i32,
     /// Whether the stereo check also applies to continued tracks (else to new ones only).
     pub edge_continued: bool,
@@ -162,7 +163,11 @@ impl Default for Config {
             edge_offset_px: 5,
             edge_tol_px: 1,
             edge_max_mean_sad: 30.0,
-            temporal_edge_offset_px: 3,
+            // left and right neighbours only: the check compares horizontal motion,
+            // which the vertical ones add little to (image_acceptance, seeds 1–5: ray
+            // map 0.21–0.61 px against 0.26–0.66 with all four, wrong rows 0.60–0.94 %
+            // against 0.49–0.93 %), at 4 % of the frame time
+            temporal_edge_offset_px: -3,
             edge_continued: true,
             disparity_gate_px: f64::INFINITY,
         }
