@@ -165,7 +165,7 @@ fn main() {
     println!("|---|---:|---:|---:|---:|");
     let runs = [
         (
-            "true calibration, defaults (gate 2 px, SAD ≤ 20, uniqueness 0.8 (temporal 0.9), discontinuity check 5 px stereo / 3 px temporal, 60 corners per cell, 6 px apart)",
+            "true calibration, defaults (gate 2 px, SAD ≤ 20, uniqueness 0.8 (temporal 0.9), discontinuity check 5 px stereo / 3 px temporal (left and right), 60 corners per cell, 6 px apart)",
             Config::default(),
         ),
         (
