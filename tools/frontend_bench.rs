@@ -4,12 +4,12 @@
 //! The scene is the front-end tests' textured plane 10 m ahead (≈ 45 px disparity),
 //! rendered through the paper's true, distorted rig at three poses of a forward motion
 //! with a turn; frames cycle 1, 2, 1, 2, … with the true relative motion so that every
-//! frame both continues ~600 tracks and starts new ones. Reported: medians over FRAMES
+//! frame both continues ~860 tracks and starts new ones. Reported: medians over FRAMES
 //! frames after WARMUP of the whole `process` (detect + stereo + temporal) and of its
 //! stages (the front end's own stage timers), the matched counts, and heap allocations
 //! per frame after the warm-up (counting global allocator below). One thread, so one
-//! core; on a shared machine the thread's CPU time is the figure that load does not
-//! inflate (stage times are wall times).
+//! core; on a shared machine the thread's CPU time is the figure that load inflates
+//! least (stage times are wall times): compare builds by alternating runs.
 
 use nalgebra::Vector3;
 use srecal::calib::{Nominal, paper_truth};
