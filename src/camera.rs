@@ -430,8 +430,7 @@ impl CameraModel for RadialCamera {
     }
 
     fn project_point(&self, point: &Vector3<f64>) -> Option<(Vector2<f64>, SMatrix<f64, 2, 3>)> {
-        let fw = self.forward(point)?;
-        Some((self.centre() + fw.w, fw.inv * fw.dm_dpoint))
+        Some(self.pixel_and_d_point(&self.forward(point)?))
     }
 
     fn project_point_pair(
@@ -441,8 +440,10 @@ impl CameraModel for RadialCamera {
         q: &Vector3<f64>,
     ) -> [Option<(Vector2<f64>, SMatrix<f64, 2, 3>)>; 2] {
         let [a, b] = self.forward_pair(p, other, q);
-        let out = |c: &Self, fw: Forward| (c.centre() + fw.w, fw.inv * fw.dm_dpoint);
-        [a.map(|f| out(self, f)), b.map(|f| out(other, f))]
+        [
+            a.map(|f| self.pixel_and_d_point(&f)),
+            b.map(|f| other.pixel_and_d_point(&f)),
+        ]
     }
 
     fn project(&self, point: &Vector3<f64>) -> Option<Projection> {
@@ -472,6 +473,12 @@ impl CameraModel for RadialCamera {
 }
 
 impl RadialCamera {
+    /// [`CameraModel::project_point`] once [`forward`](Self::forward) is done.
+    #[inline(always)]
+    fn pixel_and_d_point(&self, fw: &Forward) -> (Vector2<f64>, SMatrix<f64, 2, 3>) {
+        (self.centre() + fw.w, fw.inv * fw.dm_dpoint)
+    }
+
     /// [`CameraModel::project`] once [`forward`](Self::forward) is done.
     #[inline(always)]
     fn projection(&self, fw: &Forward) -> Projection {
@@ -482,9 +489,10 @@ impl RadialCamera {
         d_param
             .fixed_view_mut::<2, 3>(0, 3)
             .copy_from(&(-fw.inv * fw.m_q));
+        let (pixel, d_point) = self.pixel_and_d_point(fw);
         Projection {
-            pixel: self.centre() + fw.w,
-            d_point: fw.inv * fw.dm_dpoint,
+            pixel,
+            d_point,
             d_param,
         }
     }
