@@ -48,6 +48,13 @@ pub struct Config {
     /// Trust region: a Gauss–Newton step is shortened so that no calibration parameter
     /// moves by more than this many prior sigmas in one pass.
     pub max_step_sigmas: f64,
+    /// At most this many of an epoch's rows, evenly spaced, enter the solve of its
+    /// initial pose. In full mode that pose is only a linearisation point which the
+    /// passes (this epoch's or the next's) re-linearise, and six parameters need far
+    /// fewer than ≈ 850 rows to start Gauss–Newton well inside its basin; paper mode's
+    /// passes converge more slowly from a worse start (5.9 passes instead of 4.1 with
+    /// 256 rows at 850 per epoch), so it uses them all.
+    pub pose_rows: usize,
 }
 
 impl Config {
@@ -63,6 +70,10 @@ impl Config {
             new_pose_sigma: [1.0, 1.0, 1.0, 100.0, 100.0, 100.0],
             guard_sigmas: 3.0,
             max_step_sigmas: f64::INFINITY,
+            pose_rows: match mode {
+                Mode::Full => 256,
+                Mode::Paper => MAX_EPOCH_ROWS,
+            },
         }
     }
 }
@@ -492,6 +503,7 @@ impl<C: CameraModel> Estimator<C> {
                 &last.pose,
                 &guess,
                 rows,
+                self.cfg.pose_rows,
                 self.cfg.pixel_sigma,
                 &mut self.scratch.point,
             ) {
@@ -538,6 +550,7 @@ impl<C: CameraModel> Estimator<C> {
             &prev,
             &guess,
             rows,
+            self.cfg.pose_rows,
             self.cfg.pixel_sigma,
             &mut self.scratch.point,
         ) {

@@ -8,6 +8,7 @@ use crate::dataset::Row;
 use crate::pose::Pose;
 use crate::reprojection::{Geometry, triangulate};
 use crate::so3::{exp, orthonormalize, skew};
+use crate::tracks::MAX_ROWS;
 use nalgebra::{Matrix6, Vector2, Vector3, Vector6};
 
 /// Constant-velocity prediction of the pose after `b` given `a` before it.
@@ -18,13 +19,15 @@ pub fn predict(a: &Pose, b: &Pose) -> Pose {
     }
 }
 
-/// Refine `guess` for the epoch of `rows`; `None` when too few points agree.
-/// `points` is scratch space for the triangulated points.
+/// Refine `guess` for the epoch of `rows`, of which at most `max_rows` enter, evenly
+/// spaced; `None` when too few points agree. `points` is scratch space for the
+/// triangulated points.
 pub fn solve_pose<C: CameraModel>(
     cal: &StereoCalibration<C>,
     prev: &Pose,
     guess: &Pose,
     rows: &[Row],
+    max_rows: usize,
     sigma: f64,
     points: &mut [Vector3<f64>],
 ) -> Option<Pose> {
@@ -33,8 +36,10 @@ pub fn solve_pose<C: CameraModel>(
         max_rel_sigma: 0.5,
         ..Geometry::default()
     };
+    let stride = rows.len().div_ceil(max_rows.max(1)).max(1);
+    let rows = || rows.iter().step_by(stride);
     let mut n = 0;
-    for r in rows.iter().take(points.len()) {
+    for r in rows().take(points.len()) {
         if let Ok((p, _)) = triangulate(
             cal,
             core::slice::from_ref(prev),
@@ -49,15 +54,18 @@ pub fn solve_pose<C: CameraModel>(
         n += 1;
     }
     let mut pose = *guess;
-    // Huber threshold: generous at first (the calibration may still be far off)
+    // Huber threshold: generous at first (the calibration may still be far off), then
+    // set twice from the residuals' own median and held, so that the reweighted
+    // iteration converges rather than chase a moving threshold
     let mut huber = 50.0 * sigma;
-    for _ in 0..10 {
+    let mut norms = [0.0; 2 * MAX_ROWS];
+    for iteration in 0..10 {
         let (mut h, mut g, mut used) = ([[0.0; 6]; 6], Vector6::zeros(), 0);
         let rt_pose = pose.rot.transpose();
         let rt = cal.rot_rl.transpose();
         // ∂x_c/∂X is the same for every point: form it once per iteration
         let jx = [-rt_pose, -rt * rt_pose];
-        for (r, p) in rows.iter().zip(points[..n].iter()) {
+        for (r, p) in rows().zip(points[..n].iter()) {
             if !p.x.is_finite() {
                 continue;
             }
@@ -78,11 +86,9 @@ pub fn solve_pose<C: CameraModel>(
                 let j: [[f64; 6]; 2] = core::array::from_fn(|k| {
                     core::array::from_fn(|c| if c < 3 { a[(k, c)] } else { b[(k, c - 3)] })
                 });
-                let w = if e.norm() > huber {
-                    huber / e.norm()
-                } else {
-                    1.0
-                };
+                let en = e.norm();
+                let w = if en > huber { huber / en } else { 1.0 };
+                norms[used] = en;
                 // the upper triangle only: the system is symmetric
                 for q in 0..6 {
                     let (x, y) = (j[0][q] * w, j[1][q] * w);
@@ -104,8 +110,13 @@ pub fn solve_pose<C: CameraModel>(
         }
         pose.rot = orthonormalize(&(pose.rot * exp(&d.fixed_rows::<3>(0).into())));
         pose.pos += d.fixed_rows::<3>(3);
-        huber = (huber * 0.5).max(3.0 * sigma);
-        if d.norm() < 1e-7 {
+        if iteration < 2 {
+            // 3 × the median |e| is ≈ 3.5σ for inliers at the solution
+            let (_, median, _) = norms[..used].select_nth_unstable_by(used / 2, f64::total_cmp);
+            huber = (3.0 * *median).clamp(3.0 * sigma, huber);
+        }
+        // 10⁻⁶ rad moves a pixel by under 10⁻³ px
+        if d.norm() < 1e-6 {
             break;
         }
     }
