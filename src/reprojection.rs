@@ -118,7 +118,8 @@ pub fn triangulate<C: CameraModel>(
 }
 
 /// [`triangulate`], starting Gauss–Newton from `start` when given (a later pass over the
-/// same track: the point moved little, one or two iterations suffice).
+/// same track: the point moved little, one or two iterations suffice, and the parallax
+/// test the first pass made is not repeated).
 pub fn triangulate_from<C: CameraModel>(
     cal: &StereoCalibration<C>,
     poses: &[Pose],
@@ -141,29 +142,31 @@ pub fn triangulate_from<C: CameraModel>(
         *v = views(cal, poses, j);
     }
     let all = &all[..obs.len()];
-    for (o, vs) in obs.iter().zip(all) {
-        for (cam, v) in vs.iter().enumerate() {
-            let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
-            if start.is_none() {
-                // the midpoint's normal equations, only for a cold start
-                let p = Matrix3::identity() - d * d.transpose();
-                a += p;
-                b += p * v.centre;
-            }
-            dirs[nd] = d;
-            nd += 1;
-        }
-    }
-    // one pair of rays wide enough apart suffices (the first, the stereo pair of the
-    // first epoch, mostly is): stop at it rather than take the widest of all pairs
-    let cos_min = geo.min_parallax.cos();
-    let wide = (0..nd).any(|i| (i + 1..nd).any(|k| dirs[i].dot(&dirs[k]) < cos_min));
-    if !wide {
-        return Err(Reject::Parallax);
-    }
     let mut point = match start {
+        // a later pass: the rays passed the parallax test in the first, and the
+        // calibration moved them by a tiny fraction of the gate since
         Some(p) => *p,
-        None => solve3(&cholesky3(&a).ok_or(Reject::Triangulation)?, &b),
+        None => {
+            for (o, vs) in obs.iter().zip(all) {
+                for (cam, v) in vs.iter().enumerate() {
+                    let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
+                    // the midpoint's normal equations
+                    let p = Matrix3::identity() - d * d.transpose();
+                    a += p;
+                    b += p * v.centre;
+                    dirs[nd] = d;
+                    nd += 1;
+                }
+            }
+            // one pair of rays wide enough apart suffices (the first, the stereo pair
+            // of the first epoch, mostly is): stop at it rather than take the widest
+            let cos_min = geo.min_parallax.cos();
+            let wide = (0..nd).any(|i| (i + 1..nd).any(|k| dirs[i].dot(&dirs[k]) < cos_min));
+            if !wide {
+                return Err(Reject::Parallax);
+            }
+            solve3(&cholesky3(&a).ok_or(Reject::Triangulation)?, &b)
+        }
     };
     let mut chi2 = 0.0;
     for iter in 0..8 {
