@@ -106,6 +106,10 @@ fn inverse_trace3(l: &[f64; 6]) -> f64 {
     i00 * i00 + i11 * i11 + i22 * i22 + i10 * i10 + i21 * i21 + i20 * i20
 }
 
+/// Relative step (to the point's range from its first camera) at which triangulation
+/// stops.
+const TRIANGULATION_TOL: f64 = 1e-2;
+
 /// Triangulated point (n') and its reprojection χ² (whitened with `sigma` px).
 pub fn triangulate<C: CameraModel>(
     cal: &StereoCalibration<C>,
@@ -193,11 +197,11 @@ pub fn triangulate_from<C: CameraModel>(
             }
         }
         let hc = cholesky3(&h).ok_or(Reject::Triangulation)?;
+        let range = (point - poses[0].pos).norm();
         if iter == 0 || iter == 7 {
             // poorly determined point: its largest 1σ against its range
             // the trace bounds the largest eigenvalue: cheap and conservative
             let worst = (inverse_trace3(&hc) * sigma * sigma).sqrt();
-            let range = (point - poses[0].pos).norm();
             if !(worst < geo.max_rel_sigma * range) {
                 return Err(Reject::Triangulation);
             }
@@ -208,9 +212,12 @@ pub fn triangulate_from<C: CameraModel>(
             return Err(Reject::Triangulation);
         }
         // converged: a step this small leaves an error far below it (Gauss–Newton on a
-        // well-determined point), so no further pass over the views to confirm it; the
-        // χ² at the new point is the model's, χ² − gᵀ·step (H·step = g)
-        if step.norm() < 1e-5 * (1.0 + point.norm()) {
+        // well-determined point: about step²/range, 10⁻⁶ of the range), so no further
+        // pass over the views to confirm it; the χ² at the new point is the model's,
+        // χ² − gᵀ·step (H·step = g). What is left hardly matters downstream: the track's
+        // rows are projected onto the left null space of the point's Jacobian, which
+        // removes a point error to first order.
+        if step.norm() < TRIANGULATION_TOL * range {
             chi2 -= g.dot(&step);
             break;
         }
