@@ -58,8 +58,10 @@ pub struct Tracks {
     retired_next: Buf<Key>,
     continued: Buf<bool>,
     selected: Buf<(u32, u32)>,
-    prev_keys: Buf<Key>,
-    cur_keys: Buf<Key>,
+    /// Scratch: (key, position in `selected`) of previous or current pixels, sorted.
+    keys: Buf<(Key, u32)>,
+    /// Per position in `selected`: a pixel of the row is claimed by another row too.
+    ambiguous: Buf<bool>,
     last_epoch: Option<u32>,
 }
 
@@ -73,8 +75,8 @@ impl Default for Tracks {
             retired_next: Box::default(),
             continued: Box::default(),
             selected: Box::default(),
-            prev_keys: Box::default(),
-            cur_keys: Box::default(),
+            keys: Box::default(),
+            ambiguous: Box::default(),
             last_epoch: None,
         }
     }
@@ -121,25 +123,25 @@ impl Tracks {
         }
         self.last_epoch = Some(epoch);
         counts.subsampled = select(rows, &mut self.selected);
-        self.index_pixels(rows);
+        self.mark_ambiguous(rows);
         self.alive.sort_unstable_by_key(Track::key);
         self.retired.sort_unstable();
         self.continued.clear();
         self.continued.resize(self.alive.len(), false).ok();
         self.next.clear();
         self.retired_next.clear();
-        for &(_, i) in self.selected.iter() {
+        for (&(_, i), &ambiguous) in self.selected.iter().zip(self.ambiguous.iter()) {
             let row = &rows[i as usize];
             if !row.cur.iter().chain(&row.prev).all(|x| x.is_finite()) {
                 counts.invalid += 1;
                 continue;
             }
             // a pixel claimed by two rows is an ambiguous match: use neither
-            let (kp, kc) = (key(row.track, &row.prev), key(row.track, &row.cur));
-            if count(&self.prev_keys, &kp) > 1 || count(&self.cur_keys, &kc) > 1 {
+            if ambiguous {
                 counts.duplicate += 1;
                 continue;
             }
+            let kp = key(row.track, &row.prev);
             let track = match self.alive.binary_search_by_key(&kp, Track::key) {
                 Ok(t) => {
                     self.continued[t] = true;
@@ -191,17 +193,25 @@ impl Tracks {
         counts
     }
 
-    /// Sorted keys of the selected rows' previous and current pixels.
-    fn index_pixels(&mut self, rows: &[Row]) {
-        self.prev_keys.clear();
-        self.cur_keys.clear();
-        for &(_, i) in self.selected.iter() {
-            let r = &rows[i as usize];
-            self.prev_keys.push(key(r.track, &r.prev)).ok();
-            self.cur_keys.push(key(r.track, &r.cur)).ok();
+    /// Which selected rows share their previous or their current pixels with another.
+    fn mark_ambiguous(&mut self, rows: &[Row]) {
+        self.ambiguous.clear();
+        self.ambiguous.resize(self.selected.len(), false).ok();
+        let pixels: [fn(&Row) -> &[f64; 4]; 2] = [|r| &r.prev, |r| &r.cur];
+        for px in pixels {
+            self.keys.clear();
+            for (j, &(_, i)) in self.selected.iter().enumerate() {
+                let r = &rows[i as usize];
+                self.keys.push((key(r.track, px(r)), j as u32)).ok();
+            }
+            self.keys.sort_unstable();
+            for w in self.keys.windows(2) {
+                if w[0].0 == w[1].0 {
+                    self.ambiguous[w[0].1 as usize] = true;
+                    self.ambiguous[w[1].1 as usize] = true;
+                }
+            }
         }
-        self.prev_keys.sort_unstable();
-        self.cur_keys.sort_unstable();
     }
 }
 
@@ -209,11 +219,6 @@ fn seed(px: &[f64; 4]) -> [[f64; 4]; WINDOW] {
     let mut obs = [[0.0; 4]; WINDOW];
     obs[0] = *px;
     obs
-}
-
-/// Occurrences of `k` in the sorted `keys`.
-fn count(keys: &[Key], k: &Key) -> usize {
-    keys.partition_point(|x| x <= k) - keys.partition_point(|x| x < k)
 }
 
 /// Indices of at most MAX_ROWS rows, spread evenly over the image: rows are ranked
