@@ -51,9 +51,10 @@ pub struct Config {
     /// At most this many of an epoch's rows, evenly spaced, enter the solve of its
     /// initial pose. In full mode that pose is only a linearisation point which the
     /// passes (this epoch's or the next's) re-linearise, and six parameters need far
-    /// fewer than ≈ 850 rows to start Gauss–Newton well inside its basin; paper mode's
-    /// passes converge more slowly from a worse start (5.9 passes instead of 4.1 with
-    /// 256 rows at 850 per epoch), so it uses them all.
+    /// fewer than ≈ 850 rows to start Gauss–Newton well inside its basin (128: the
+    /// acceptance figures move by ≤ 0.002 px); paper mode's passes converge more slowly
+    /// from a worse start (5.9 passes instead of 4.1 with 256 rows of 850), so it uses
+    /// them all.
     pub pose_rows: usize,
 }
 
@@ -71,7 +72,7 @@ impl Config {
             guard_sigmas: 3.0,
             max_step_sigmas: f64::INFINITY,
             pose_rows: match mode {
-                Mode::Full => 256,
+                Mode::Full => 128,
                 Mode::Paper => MAX_EPOCH_ROWS,
             },
         }
