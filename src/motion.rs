@@ -39,7 +39,7 @@ pub fn solve_pose<C: CameraModel>(
     let stride = rows.len().div_ceil(max_rows.max(1)).max(1);
     let rows = || rows.iter().step_by(stride);
     let mut n = 0;
-    for r in rows().take(points.len()) {
+    for r in rows().take(points.len().min(MAX_ROWS)) {
         if let Ok((p, _)) = triangulate(
             cal,
             core::slice::from_ref(prev),
