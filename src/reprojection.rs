@@ -133,9 +133,6 @@ pub fn triangulate_from<C: CameraModel>(
     start: Option<&Vector3<f64>>,
 ) -> Result<(Vector3<f64>, f64), Reject> {
     // Linear midpoint of all rays, then Gauss–Newton on the pixel residuals.
-    let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
-    let mut dirs = [Vector3::zeros(); MAX_ROWS / 2];
-    let mut nd = 0;
     // each iteration below revisits every view: form them once
     let none = View {
         rot: Matrix3::zeros(),
@@ -151,6 +148,9 @@ pub fn triangulate_from<C: CameraModel>(
         // calibration moved them by a tiny fraction of the gate since
         Some(p) => *p,
         None => {
+            let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
+            let mut dirs = [Vector3::zeros(); MAX_ROWS / 2];
+            let mut nd = 0;
             for (o, vs) in obs.iter().zip(all) {
                 for (cam, v) in vs.iter().enumerate() {
                     let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
