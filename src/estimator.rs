@@ -49,12 +49,12 @@ pub struct Config {
     /// moves by more than this many prior sigmas in one pass.
     pub max_step_sigmas: f64,
     /// At most this many of an epoch's rows, evenly spaced, enter the solve of its
-    /// initial pose. In full mode that pose is only a linearisation point which the
-    /// passes (this epoch's or the next's) re-linearise, and six parameters need far
-    /// fewer than ≈ 850 rows to start Gauss–Newton well inside its basin (128: the
+    /// initial pose. That pose is only a linearisation point which the passes (this
+    /// epoch's or the next's) re-linearise, and six parameters need far fewer than ≈ 850
+    /// rows to start Gauss–Newton well inside its basin: in full mode 128 (the
     /// acceptance figures move by ≤ 0.002 px); paper mode's passes converge more slowly
-    /// from a worse start (5.9 passes instead of 4.1 with 256 rows of 850), so it uses
-    /// them all.
+    /// from a worse start, so 256 (3.9 passes instead of 3.5 with all 850 rows, yet
+    /// −13 % time; its mean map error unchanged).
     pub pose_rows: usize,
 }
 
@@ -73,7 +73,7 @@ impl Config {
             max_step_sigmas: f64::INFINITY,
             pose_rows: match mode {
                 Mode::Full => 128,
-                Mode::Paper => MAX_EPOCH_ROWS,
+                Mode::Paper => 256,
             },
         }
     }
