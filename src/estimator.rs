@@ -49,12 +49,12 @@ pub struct Config {
     /// moves by more than this many prior sigmas in one pass.
     pub max_step_sigmas: f64,
     /// At most this many of an epoch's rows, evenly spaced, enter the solve of its
-    /// initial pose. That pose is only a linearisation point which the passes (this
-    /// epoch's or the next's) re-linearise, and six parameters need far fewer than ≈ 850
-    /// rows to start Gauss–Newton well inside its basin: in full mode 128 (the
-    /// acceptance figures move by ≤ 0.002 px); paper mode's passes converge more slowly
-    /// from a worse start, so 256 (3.9 passes instead of 3.5 with all 850 rows, yet
-    /// −13 % time; its mean map error unchanged).
+    /// initial pose: it is only a linearisation point, which the passes re-linearise, and
+    /// six parameters need far fewer than ≈ 850 rows to start Gauss–Newton well inside
+    /// its basin. With 256 the acceptance figures at 850 move by ≤ 0.002 px, and paper
+    /// mode takes 3.9 passes instead of 3.5, yet −13 % time. Fewer is worse: with 128,
+    /// from images (≈ 180 rows an epoch, 90 of them used) the ray map got worse by
+    /// 0.1–0.2 px on each of 5 seeds, one parameter ending at 3.1σ.
     pub pose_rows: usize,
 }
 
@@ -71,10 +71,7 @@ impl Config {
             new_pose_sigma: [1.0, 1.0, 1.0, 100.0, 100.0, 100.0],
             guard_sigmas: 3.0,
             max_step_sigmas: f64::INFINITY,
-            pose_rows: match mode {
-                Mode::Full => 128,
-                Mode::Paper => 256,
-            },
+            pose_rows: 256,
         }
     }
 }
