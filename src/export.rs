@@ -213,6 +213,8 @@ impl std::error::Error for ExportError {}
 const GRID_STEP: u32 = 8;
 /// Radial sweep step for the maximum, px.
 const SWEEP_STEP_PX: f64 = 0.05;
+/// Far more than a fit of 3 columns needs.
+const SVD_MAX_ITERATIONS: usize = 1000;
 
 /// Export `doc` for images of `width` × `height` px in `format`.
 pub fn export(
@@ -511,8 +513,15 @@ fn fit_camera(
     for (t, s) in scale.iter().enumerate() {
         a.column_mut(t).scale_mut(1.0 / s);
     }
+    // A lens the grid maps to no finite point makes the SVD panic (NaN singular values),
+    // and nalgebra's `svd` iterates without limit, for ever on some finite extremes
+    // (a principal point 2·10⁹ px away): both are a failed fit.
+    if !a.iter().chain(b.iter()).all(|x| x.is_finite()) {
+        return Err(ExportError::FitFailed { camera: name });
+    }
     let sol = a
-        .svd(true, true)
+        .try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+        .ok_or(ExportError::FitFailed { camera: name })?
         .solve(&b, 1e-12)
         .map_err(|_| ExportError::FitFailed { camera: name })?;
     let mut k = [0.0; 3];
