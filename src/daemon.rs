@@ -470,7 +470,13 @@ impl FrameSource for ListSource {
         }
         if self.realtime {
             let (t0, first) = *self.started.get_or_insert((Instant::now(), t));
-            let due = t0 + Duration::from_secs_f64((t - first).max(0.0));
+            let Some(due) = crate::capture::due_at(t0, t - first) else {
+                self.next += 1;
+                return Err(CaptureError::Other(format!(
+                    "{}: frame {sequence} at {t} s is too far after the first frame ({first} s) to be replayed in real time",
+                    self.name
+                )));
+            };
             let now = Instant::now();
             if due > now + timeout {
                 std::thread::sleep(timeout);

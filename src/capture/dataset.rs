@@ -103,21 +103,27 @@ impl DatasetSource {
         self.epochs.is_empty()
     }
 
-    /// Sleeps until epoch `e` is due; false if that is after `deadline`.
-    fn pace(&mut self, e: Epoch, deadline: Instant) -> bool {
+    /// Sleeps until epoch `e` is due; false if that is after `deadline`, Err if it is too
+    /// far after the first epoch to be waited for at all.
+    fn pace(&mut self, e: Epoch, deadline: Instant) -> Result<bool, CaptureError> {
         if self.pacing == Pacing::Unpaced {
-            return true;
+            return Ok(true);
         }
         let t0 = self.epochs[0].t;
         let started = *self.started.get_or_insert_with(Instant::now);
-        let due = started + Duration::from_secs_f64((e.t - t0).max(0.0));
+        let Some(due) = super::due_at(started, e.t - t0) else {
+            return Err(CaptureError::Other(format!(
+                "{}: epoch {} at {} s is too far after the first epoch ({t0} s) to be replayed in real time",
+                self.name, e.index, e.t
+            )));
+        };
         let now = Instant::now();
         if due > deadline {
             std::thread::sleep(deadline.saturating_duration_since(now));
-            return false;
+            return Ok(false);
         }
         std::thread::sleep(due.saturating_duration_since(now));
-        true
+        Ok(true)
     }
 }
 
@@ -130,8 +136,13 @@ impl FrameSource for DatasetSource {
         let Some(&e) = self.epochs.get(self.next) else {
             return Err(CaptureError::End);
         };
-        if !self.pace(e, Instant::now() + timeout) {
-            return Err(CaptureError::Timeout);
+        match self.pace(e, Instant::now() + timeout) {
+            Ok(true) => {}
+            Ok(false) => return Err(CaptureError::Timeout),
+            Err(err) => {
+                self.next += 1; // skipped, like an unreadable image
+                return Err(err);
+            }
         }
         self.next += 1;
         self.file_name.clear();

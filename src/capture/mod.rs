@@ -11,7 +11,7 @@ pub mod synthetic;
 pub mod v4l2;
 
 use std::fmt;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// What the driver says about one frame; the pixels are in the caller's [`FrameBuf`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -75,6 +75,15 @@ impl fmt::Display for CaptureError {
 }
 
 impl std::error::Error for CaptureError {}
+
+/// `start` + `secs` (negative: `start`), for replaying recorded frame times in real
+/// time; `None` when that instant cannot be represented (times far apart in a recording:
+/// `Duration::from_secs_f64` and `Instant + Duration` would panic).
+pub(crate) fn due_at(start: Instant, secs: f64) -> Option<Instant> {
+    Duration::try_from_secs_f64(secs.max(0.0))
+        .ok()
+        .and_then(|d| start.checked_add(d))
+}
 
 /// A camera: one frame at a time into the caller's buffer.
 pub trait FrameSource: Send {
