@@ -111,7 +111,8 @@ fn verify(line: &[u8]) -> Result<&str, Reject> {
         .rposition(|&b| b == b'*')
         .ok_or(Reject::Malformed)?;
     let hex = std::str::from_utf8(&line[star + 1..]).map_err(|_| Reject::Malformed)?;
-    if hex.len() != 2 {
+    // from_str_radix alone would take a sign: `*+9` is no checksum
+    if hex.len() != 2 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(Reject::Malformed);
     }
     let sent = u8::from_str_radix(hex, 16).map_err(|_| Reject::Malformed)?;

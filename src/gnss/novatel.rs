@@ -47,7 +47,8 @@ pub(crate) fn decode(line: &[u8]) -> Result<Record, Reject> {
         .rposition(|&b| b == b'*')
         .ok_or(Reject::Malformed)?;
     let hex = std::str::from_utf8(&line[star + 1..]).map_err(|_| Reject::Malformed)?;
-    if hex.len() != 8 {
+    // from_str_radix alone would take a sign: `*+9` is no checksum
+    if hex.len() != 8 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(Reject::Malformed);
     }
     let sent = u32::from_str_radix(hex, 16).map_err(|_| Reject::Malformed)?;
