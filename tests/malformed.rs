@@ -11,6 +11,8 @@
 //! accepted although they must not be (a truncated file read as valid, a wrong checksum
 //! decoded, an error pointing at the wrong file or line).
 
+mod common;
+use common::TempDir;
 use srecal::calibrator::DriftConfig;
 use srecal::capture::dataset::{DatasetSource, Side as DsSide, write_image};
 use srecal::capture::synthetic::Pacing;
@@ -393,23 +395,6 @@ impl Findings {
 }
 
 /// A scratch directory of this test process, removed at the end.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let d =
-            std::env::temp_dir().join(format!("srecal-malformed-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        TempDir(d)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn small_dataset(epochs: usize, points: usize) -> Dataset {
     simulate(&SimOptions {
@@ -479,7 +464,7 @@ fn short_last_line(text: &[u8]) -> Option<usize> {
 fn dataset_folder_never_panics_and_refuses_truncated_files() {
     let ds = small_dataset(4, 20);
     assert!(!ds.gpsins.is_empty() && ds.truth.is_some());
-    let dir = TempDir::new("dataset");
+    let dir = TempDir::new("malformed", "dataset");
     ds.write(&dir.0).unwrap();
     let mut f = Findings::default();
     let (mut undetectable, mut ran) = (0, 0);
@@ -552,7 +537,7 @@ fn dataset_folder_never_panics_and_refuses_truncated_files() {
 #[test]
 fn dataset_values_that_read_also_calibrate() {
     let ds = small_dataset(4, 20);
-    let dir = TempDir::new("dataset-values");
+    let dir = TempDir::new("malformed", "dataset-values");
     ds.write(&dir.0).unwrap();
     let tracks = std::fs::read_to_string(dir.0.join("tracks.csv")).unwrap();
     let gpsins = std::fs::read_to_string(dir.0.join("gpsins.csv")).unwrap();
@@ -1340,7 +1325,7 @@ fn saved_states_never_panic_refuse_truncation_and_resume_or_refuse() {
         );
     }
 
-    let dir = TempDir::new("persist");
+    let dir = TempDir::new("malformed", "persist");
     let path = dir.0.join("state.json");
     let (mut resumed, mut refused) = (0, 0);
     for (i, (what, bytes)) in mutations(text.as_bytes(), 300, 1500)
@@ -1439,7 +1424,7 @@ fn saved_states_with_extreme_numbers_resume_or_are_refused() {
 #[test]
 fn configuration_never_panics_and_names_where() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let dir = TempDir::new("config");
+    let dir = TempDir::new("malformed", "config");
     let path = dir.0.join("srecal.toml");
     let mut f = Findings::default();
     let toml_tokens: &[&[u8]] = &[
@@ -1629,7 +1614,7 @@ fn euroc_tree(root: &Path) -> (PathBuf, Vec<(String, String)>) {
 fn kitti_and_euroc_readers_never_panic() {
     let mut f = Findings::default();
     for (k, reader) in ["kitti", "euroc"].iter().enumerate() {
-        let dir = TempDir::new(reader);
+        let dir = TempDir::new("malformed", reader);
         let (top, files) = if k == 0 {
             kitti_tree(&dir.0)
         } else {
@@ -1776,7 +1761,7 @@ fn realtime_dataset_frames_far_in_the_future_are_refused_not_panicked() {
     .iter()
     .enumerate()
     {
-        let dir = TempDir::new(&format!("realtime-{k}"));
+        let dir = TempDir::new("malformed", &format!("realtime-{k}"));
         dataset_with_times(&dir.0, &["0", "0.01", late], true);
         let what = format!("epoch times 0, 0.01, {late}");
         f.case(&what, late.as_bytes(), || {
@@ -1802,7 +1787,7 @@ fn realtime_dataset_frames_far_in_the_future_are_refused_not_panicked() {
 #[test]
 fn realtime_replay_of_far_epoch_times_does_not_panic() {
     install_hook();
-    let dir = TempDir::new("realtime-replay");
+    let dir = TempDir::new("malformed", "realtime-replay");
     dataset_with_times(&dir.0, &["0", "0.01", "1e20", "0.02"], false);
     let before = UNGUARDED_PANICS.load(Ordering::Relaxed);
     let summary = srecal::daemon::replay(&dir.0, true, false, Box::new(srecal::pipeline::NullSink));

@@ -1,39 +1,18 @@
 //! Live outputs over real sockets and files, the consumer rule, and the consumer
 //! example run as a process.
 
+mod common;
+use common::TempDir;
 use srecal::config;
 use srecal::document::{Document, HealthState};
 use srecal::output::{CalibrationConsumer, Outputs, Verdict};
 use std::io::{BufRead, BufReader, Read};
 use std::net::UdpSocket;
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-
-/// A scratch directory of this test process, removed when the test ends.
-struct TempDir(PathBuf);
-
-impl std::ops::Deref for TempDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn tmp(name: &str) -> TempDir {
-    let d = std::env::temp_dir().join(format!("srecal-output-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    TempDir(d)
-}
 
 /// A document as srecal writes it (the simulator's truth), at `epoch` in `state`.
 fn doc(epoch: u64, state: HealthState, flags: &[&str]) -> Document {
@@ -143,7 +122,7 @@ fn read_line_within(r: &mut BufReader<UnixStream>) -> String {
 
 #[test]
 fn a_unix_socket_consumer_receives_the_lines() {
-    let dir = tmp("unix");
+    let dir = TempDir::new("output", "unix");
     let path = dir.join("calib.sock");
     let mut out = Outputs::open(&config::Outputs {
         unix: Some(path.clone()),
@@ -169,7 +148,7 @@ fn a_unix_socket_consumer_receives_the_lines() {
 
 #[test]
 fn a_consumer_that_stops_reading_is_dropped_without_blocking_the_others() {
-    let dir = tmp("stall");
+    let dir = TempDir::new("output", "stall");
     let path = dir.join("calib.sock");
     let mut out = Outputs::open(&config::Outputs {
         unix: Some(path.clone()),
@@ -238,7 +217,7 @@ fn a_consumer_that_stops_reading_is_dropped_without_blocking_the_others() {
 
 #[test]
 fn a_stale_socket_file_is_replaced_and_a_live_one_or_a_plain_file_refused() {
-    let dir = tmp("stale");
+    let dir = TempDir::new("output", "stale");
     let path = dir.join("calib.sock");
     drop(UnixListener::bind(&path).unwrap()); // leaves the socket file, nobody listens
     assert!(path.exists());
@@ -278,7 +257,7 @@ fn file_docs(path: &std::path::Path) -> Vec<Document> {
 
 #[test]
 fn the_rate_limit_holds_documents_back_but_never_a_health_change() {
-    let dir = tmp("rate");
+    let dir = TempDir::new("output", "rate");
     let path = dir.join("calib.jsonl");
     let mut out = Outputs::open(&config::Outputs {
         file: Some(path.clone()),
@@ -320,7 +299,7 @@ fn the_rate_limit_holds_documents_back_but_never_a_health_change() {
 
 #[test]
 fn file_output_appends_whole_json_lines() {
-    let dir = tmp("file");
+    let dir = TempDir::new("output", "file");
     let path = dir.join("calib.jsonl");
     let first = doc(0, HealthState::Converging, &[]);
     std::fs::write(&path, first.to_json() + "\n").unwrap();
@@ -485,7 +464,7 @@ fn the_consumer_example_over_udp() {
 
 #[test]
 fn the_consumer_example_over_the_unix_socket() {
-    let dir = tmp("example");
+    let dir = TempDir::new("output", "example");
     let path = dir.join("calib.sock");
     let mut out = Outputs::open(&config::Outputs {
         unix: Some(path.clone()),

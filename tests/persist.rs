@@ -1,6 +1,8 @@
 //! Persistence: exact round trips, refusal of every kind of bad file, and the real
 //! `srecal` binary killed (SIGKILL) at random moments and stopped by SIGTERM.
 
+mod common;
+use common::TempDir;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use srecal::calib::Nominal;
 use srecal::calibrator::{Calibrator, DriftConfig};
@@ -12,32 +14,9 @@ use srecal::persist::{self, LoadError, Saved};
 use srecal::sim::{SimOptions, simulate};
 use srecal::system::SystemEstimator;
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// A scratch directory of this test process, removed when the test ends.
-struct TempDir(PathBuf);
-
-impl std::ops::Deref for TempDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn tmp(name: &str) -> TempDir {
-    let d = std::env::temp_dir().join(format!("srecal-persist-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    TempDir(d)
-}
 
 fn dataset(epochs: usize, points: usize) -> Dataset {
     simulate(&SimOptions {
@@ -76,7 +55,7 @@ fn calibrator(ds: &Dataset) -> Calibrator {
 #[test]
 fn save_and_load_round_trip_bit_exact() {
     let ds = dataset(60, 80);
-    let dir = tmp("roundtrip");
+    let dir = TempDir::new("persist", "roundtrip");
     // step 2 still buffering pairs at epoch 12, running at the end
     let states = states_during(&ds, &[12, 59]);
     let sys = |s: &Saved| {
@@ -231,7 +210,7 @@ fn bad_state_files_are_refused_with_their_reason() {
             "document.epoch 3 differs",
         ),
     ];
-    let dir = tmp("bad");
+    let dir = TempDir::new("persist", "bad");
     let path = dir.join("state.json");
     for (name, body, words) in &cases {
         std::fs::write(&path, body).unwrap();
@@ -263,7 +242,7 @@ fn lines(path: &Path) -> Vec<String> {
 
 #[test]
 fn a_corrupt_state_file_is_reported_and_the_prior_used() {
-    let dir = tmp("cli-fallback");
+    let dir = TempDir::new("persist", "cli-fallback");
     dataset(6, 60).write(&dir.join("ds")).unwrap();
     let state = dir.join("state.json");
     std::fs::write(&state, "{\"schema\": \"srecal.state/1\", \"epoch\": ").unwrap();
@@ -333,7 +312,7 @@ fn check_continues(first: &Document, saved: &Saved) {
 #[test]
 fn sigkill_at_random_moments_leaves_a_valid_state_that_resumes() {
     const KILLS: usize = 50;
-    let dir = tmp("kill");
+    let dir = TempDir::new("persist", "kill");
     let ds = dataset(90, 60);
     ds.write(&dir.join("ds")).unwrap();
     let last_epoch = ds.epochs.last().unwrap().index as u64;
@@ -392,7 +371,7 @@ fn sigkill_at_random_moments_leaves_a_valid_state_that_resumes() {
 
 #[test]
 fn sigterm_saves_and_exits_cleanly() {
-    let dir = tmp("term");
+    let dir = TempDir::new("persist", "term");
     let ds = dataset(200, 60);
     ds.write(&dir.join("ds")).unwrap();
     let state = dir.join("state.json");

@@ -5,6 +5,8 @@
 //! camera stalls, the camera clock jumps, garbage and NaN fields on the line. Every
 //! wait is bounded.
 
+mod common;
+use common::TempDir;
 use serialport::{SerialPort, TTYPort};
 use srecal::capture::synthetic::{
     self, Pacing, PairOptions, SyntheticConfig, SyntheticControl, monotonic_ns,
@@ -203,23 +205,6 @@ struct Run {
     _dir: TempDir,
 }
 
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("srecal-pipeline-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn sim_rows() -> Dataset {
     simulate(&SimOptions {
         points_per_epoch: 120,
@@ -230,7 +215,7 @@ fn sim_rows() -> Dataset {
 
 impl Run {
     fn start(name: &str) -> Run {
-        let dir = TempDir::new(name);
+        let dir = TempDir::new("pipeline", name);
         let clocks = Clocks {
             host0_ns: monotonic_ns(),
         };
@@ -527,7 +512,7 @@ fn replay_runs_on_the_kitti_and_euroc_samples() {
 
 #[test]
 fn replay_of_a_simulated_dataset_gives_the_offline_documents() {
-    let dir = TempDir::new("replay-sim");
+    let dir = TempDir::new("pipeline", "replay-sim");
     let ds = simulate(&SimOptions {
         points_per_epoch: 150,
         epochs: 30,
@@ -557,7 +542,7 @@ fn replay_of_a_simulated_dataset_gives_the_offline_documents() {
 
 #[test]
 fn record_writes_a_dataset_that_replays() {
-    let dir = TempDir::new("record");
+    let dir = TempDir::new("pipeline", "record");
     let clocks = Clocks {
         host0_ns: monotonic_ns(),
     };
