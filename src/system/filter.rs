@@ -840,7 +840,12 @@ impl SystemEstimator {
         }
         let x = SVector::<f64, 9>::from_column_slice(f.rot_cb.as_slice());
         let m = Matrix3::from_column_slice((f.kron * x).as_slice());
-        let svd = m.svd(true, true);
+        // nalgebra's SVD panics on NaN; its tolerance here, but bounded (its plain SVD
+        // iterates without limit)
+        if !m.iter().all(|x| x.is_finite()) {
+            return None;
+        }
+        let svd = m.try_svd(true, true, 5.0 * f64::EPSILON, 1000)?;
         let (u, vt) = (svd.u?, svd.v_t?);
         let d = (u * vt).determinant().signum();
         Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt)

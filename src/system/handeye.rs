@@ -48,7 +48,8 @@ pub fn procrustes(pairs: &[VectorPair]) -> Option<HandEye> {
     if !(h.norm() > 0.0) || !h.iter().all(|x| x.is_finite()) {
         return None;
     }
-    let svd = h.svd(true, true);
+    // nalgebra's tolerance, but bounded: its plain SVD iterates without limit
+    let svd = h.try_svd(true, true, 5.0 * f64::EPSILON, 1000)?;
     let (u, vt) = (svd.u?, svd.v_t?);
     let v = vt.transpose();
     let d = (v * u.transpose()).determinant().signum();
