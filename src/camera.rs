@@ -317,6 +317,19 @@ impl RadialCamera {
         ]
     }
 
+    /// [`forward_pair`](Self::forward_pair), then `finish` on each camera's result.
+    #[inline(always)]
+    fn forward_pair_then<T>(
+        &self,
+        p: &Vector3<f64>,
+        other: &Self,
+        q: &Vector3<f64>,
+        finish: fn(&Self, &Forward) -> T,
+    ) -> [Option<T>; 2] {
+        let [a, b] = self.forward_pair(p, other, q);
+        [a.map(|f| finish(self, &f)), b.map(|f| finish(other, &f))]
+    }
+
     /// The normalised point, 1/z and 1/f0²; `None` behind the camera.
     #[inline(always)]
     fn normalise(&self, point: &Vector3<f64>) -> Option<Normalised> {
@@ -439,11 +452,7 @@ impl CameraModel for RadialCamera {
         other: &Self,
         q: &Vector3<f64>,
     ) -> [Option<(Vector2<f64>, SMatrix<f64, 2, 3>)>; 2] {
-        let [a, b] = self.forward_pair(p, other, q);
-        [
-            a.map(|f| self.pixel_and_d_point(&f)),
-            b.map(|f| other.pixel_and_d_point(&f)),
-        ]
+        self.forward_pair_then(p, other, q, Self::pixel_and_d_point)
     }
 
     fn project(&self, point: &Vector3<f64>) -> Option<Projection> {
@@ -456,11 +465,7 @@ impl CameraModel for RadialCamera {
         other: &Self,
         q: &Vector3<f64>,
     ) -> [Option<Projection>; 2] {
-        let [a, b] = self.forward_pair(p, other, q);
-        [
-            a.map(|f| self.projection(&f)),
-            b.map(|f| other.projection(&f)),
-        ]
+        self.forward_pair_then(p, other, q, Self::projection)
     }
 
     fn params(&self) -> Intrinsics {
