@@ -13,7 +13,7 @@ use crate::dataset::Row;
 use crate::layout::{CALIB, CALIB_DIM, N, NA, POSE_DIM, WINDOW, pose};
 use crate::motion;
 use crate::pose::Pose;
-use crate::reprojection::{Columns, Geometry, Reject, add_track_information, triangulate_from};
+use crate::reprojection::{Columns, Geometry, Reject, TrackFactor, triangulate_from};
 use crate::so3;
 use crate::sre::{LOCAL, Pixels, gauss_helmert_rows};
 use crate::srif::{Gram, Information, Srif, StateVec};
@@ -135,6 +135,8 @@ struct Scratch {
     info: Information,
     /// Paper mode: the pass's SRE rows' Gram matrix over their own columns.
     sre_gram: SreGram,
+    /// Full mode: the track being added.
+    factor: TrackFactor,
     /// Measurements in `gram`.
     merged: usize,
 }
@@ -181,6 +183,7 @@ impl<C: CameraModel> Estimator<C> {
             gram: Gram::zeros(),
             info: Information::zeros(),
             sre_gram: SreGram::default(),
+            factor: TrackFactor::default(),
             merged: 0,
         });
         Estimator {
@@ -574,31 +577,93 @@ impl<C: CameraModel> Estimator<C> {
         chi2::quantile(dof, self.cfg.gate_p) * self.gate_scale.max(1.0)
     }
 
+    /// Full mode's pass: each finished track's point triangulated, its χ² gated, its
+    /// information added. After the first pass the points stay where it triangulated
+    /// them and a track's χ² is its factor's: projecting the point out removes its error
+    /// to first order (the χ² is that of the point-optimal residual to second order in
+    /// the step since), so each view is linearised once per pass instead of twice. Not
+    /// while the gate may still narrow: that needs every track's χ² before any is gated.
     fn full_pass(&mut self, first: bool) -> EpochStats {
+        let retriangulate = first || gate_may_narrow(self.gate_scale);
+        if retriangulate {
+            self.triangulate_tracks(first);
+        }
         let mut st = EpochStats::default();
         let sigma = self.cfg.pixel_sigma;
-        let tracks = self.tracks.finished();
-        let mut nr = 0;
-        for (i, t) in tracks.iter().enumerate() {
+        let (poses, fixed) = self.state.window();
+        for (i, t) in self.tracks.finished().iter().enumerate() {
             st.measurements += 1;
-            let Some(s0) = self.state.slots_of(t.first_epoch, t.obs().len()) else {
+            let m = t.obs().len();
+            let gate = self.gate(4 * m - 3);
+            let sc = &mut *self.scratch;
+            if let Some(e) = sc.status[i] {
+                st.rejected[e as usize] += 1;
+                st.cost += gate;
+                continue;
+            }
+            if retriangulate && sc.chi2[i] > gate {
+                st.rejected[Reject::Gate as usize] += 1;
+                st.cost += gate;
+                continue;
+            }
+            let s0 = self.state.slots_of(t.first_epoch, m).unwrap_or(0);
+            let cols = Columns {
+                pose0: pose(s0),
+                fixed: &fixed[s0..s0 + m],
+            };
+            let c2 = match sc.factor.form(
+                &self.state.cal,
+                &poses[s0..s0 + m],
+                t.obs(),
+                &sc.point[i],
+                &cols,
+                sigma,
+            ) {
+                Ok(c2) => c2,
+                Err(e) => {
+                    if !retriangulate {
+                        st.cost += gate;
+                    }
+                    st.rejected[e as usize] += 1;
+                    continue;
+                }
+            };
+            if !retriangulate {
+                sc.chi2[i] = c2;
+                if c2 > gate {
+                    st.rejected[Reject::Gate as usize] += 1;
+                    st.cost += gate;
+                    continue;
+                }
+            }
+            st.cost += sc.chi2[i];
+            sc.factor.add_to(&mut sc.gram);
+            sc.merged += 1;
+            st.accepted += 1;
+            st.chi2 += c2;
+            st.dof += 4 * m - 3;
+        }
+        st
+    }
+
+    /// Triangulate every finished track (from its last point after the first pass) and
+    /// re-estimate the gate width from their χ².
+    fn triangulate_tracks(&mut self, first: bool) {
+        let mut nr = 0;
+        let (poses, _) = self.state.window();
+        for (i, t) in self.tracks.finished().iter().enumerate() {
+            let m = t.obs().len();
+            let Some(s0) = self.state.slots_of(t.first_epoch, m) else {
                 self.scratch.status[i] = Some(Reject::Triangulation);
                 continue;
             };
-            let m = t.obs().len();
-            let poses: [Pose; WINDOW] = core::array::from_fn(|j| {
-                self.state
-                    .slots
-                    .get(s0 + j)
-                    .map_or(Pose::identity(), |s| s.pose)
-            });
             let warm =
                 (!first && self.scratch.status[i].is_none()).then_some(&self.scratch.point[i]);
             self.scratch.status[i] = match triangulate_from(
                 &self.state.cal,
-                &poses[..m],
+                &poses[s0..s0 + m],
                 t.obs(),
-                sigma,
+                self.cfg.pixel_sigma,
                 &self.cfg.geometry,
                 warm,
             ) {
@@ -618,56 +683,6 @@ impl<C: CameraModel> Estimator<C> {
             &mut self.scratch.ratio[..nr],
             first,
         );
-        for (i, t) in tracks.iter().enumerate() {
-            let m = t.obs().len();
-            let gate = self.gate(4 * m - 3);
-            if let Some(e) = self.scratch.status[i] {
-                st.rejected[e as usize] += 1;
-                st.cost += gate;
-                continue;
-            }
-            if self.scratch.chi2[i] > gate {
-                st.rejected[Reject::Gate as usize] += 1;
-                st.cost += gate;
-                continue;
-            }
-            st.cost += self.scratch.chi2[i];
-            let s0 = self
-                .state
-                .slots_of(t.first_epoch, t.obs().len())
-                .unwrap_or(0);
-            let poses: [Pose; WINDOW] = core::array::from_fn(|j| {
-                self.state
-                    .slots
-                    .get(s0 + j)
-                    .map_or(Pose::identity(), |s| s.pose)
-            });
-            let fixed: [bool; WINDOW] =
-                core::array::from_fn(|j| self.state.slots.get(s0 + j).is_some_and(|s| s.fixed));
-            let cols = Columns {
-                pose0: pose(s0),
-                fixed: &fixed[..m],
-            };
-            let sc = &mut *self.scratch;
-            match add_track_information(
-                &self.state.cal,
-                &poses[..m],
-                t.obs(),
-                &sc.point[i],
-                &cols,
-                sigma,
-                &mut sc.gram,
-            ) {
-                Ok(c2) => {
-                    sc.merged += 1;
-                    st.accepted += 1;
-                    st.chi2 += c2;
-                    st.dof += 4 * m - 3;
-                }
-                Err(e) => st.rejected[e as usize] += 1,
-            }
-        }
-        st
     }
 
     fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {
@@ -755,12 +770,18 @@ fn gate_scale(r: &mut [f64]) -> Option<f64> {
     Some(r[r.len() / 4] / 0.65)
 }
 
+/// Whether [`update_gate_scale`] may still narrow a gate of this width after the
+/// first pass (it never narrows below nominal, and only by 10 % or more).
+fn gate_may_narrow(scale: f64) -> bool {
+    0.9 * scale.max(1.0) > 1.0
+}
+
 /// Re-estimate the gate width: always on an epoch's first pass, afterwards only when
 /// the model got clearly better (then cost comparisons restart: the gate changed).
 fn update_gate_scale(scale: &mut f64, rescaled: &mut bool, ratio: &mut [f64], first: bool) {
     if let Some(g) = gate_scale(ratio) {
         let g = g.max(1.0);
-        if first || g < 0.9 * scale.max(1.0) {
+        if first || (gate_may_narrow(*scale) && g < 0.9 * scale.max(1.0)) {
             *rescaled = !first;
             *scale = g;
         }

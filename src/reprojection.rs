@@ -489,11 +489,8 @@ impl EpochRows {
 }
 
 /// The information of a track with its point projected out, added to `gram` (upper
-/// triangle; cost ‖H·δ − e‖² as for [`residuals`]): the Schur complement
-/// HₓᵀHₓ − HₓᵀH_P (H_PᵀH_P)⁻¹ H_PᵀHₓ of the whitened rows, which is the Gram matrix of
-/// the 4m − 3 rows [`project_out`] leaves (NNᵀ = I − H_P(H_PᵀH_P)⁻¹H_Pᵀ for the left null
-/// space N), formed from each epoch's few non-zero blocks instead of dense rows.
-/// Returns the χ² of those rows. `gram` is untouched on an error.
+/// triangle; cost ‖H·δ − e‖² as for [`residuals`]); returns the χ² of its rows. See
+/// [`TrackFactor`]; `gram` is untouched on an error.
 pub fn add_track_information<C: CameraModel>(
     cal: &StereoCalibration<C>,
     poses: &[Pose],
@@ -503,100 +500,148 @@ pub fn add_track_information<C: CameraModel>(
     sigma: f64,
     gram: &mut Gram,
 ) -> Result<f64, Reject> {
-    let s = 1.0 / sigma;
-    // filled as formed, not zeroed first: 4.7 KB per track and pass otherwise
-    let mut rows = heapless::Vec::<EpochRows, WINDOW>::new();
-    // the track's columns as runs of consecutive columns: its free poses, then the
-    // calibration with the right-hand side
-    let mut runs = [(0usize, 0usize); WINDOW + 1];
-    let mut nr = 0;
-    for (j, o) in obs.iter().enumerate() {
-        if !cols.fixed[j] {
-            let pc = cols.pose0 + POSE_DIM * j;
-            if nr > 0 && runs[nr - 1].1 == pc {
-                runs[nr - 1].1 += POSE_DIM;
-            } else {
-                runs[nr] = (pc, pc + POSE_DIM);
-                nr += 1;
-            }
-        }
-        rows.push(EpochRows::new(cal, &poses[j], o, point, s)?).ok();
-    }
-    runs[nr] = (CALIB, NA);
-    let runs = &runs[..=nr];
-    let rows = &rows[..];
-    // H_PᵀH_P, and HᵀH_P by global column (unwhitened H_P: the projector does not depend
-    // on its scale), turned into W = HᵀH_P·L⁻ᵀ in place below
-    let mut a = Matrix3::<f64>::zeros();
-    let mut w = [[0.0; NA]; 3];
-    let mut ee = 0.0;
-    for (j, r) in rows.iter().enumerate() {
-        for h in &r.hp {
-            for p in 0..3 {
-                for q in 0..3 {
-                    a[(p, q)] += h[p] * h[q];
-                }
-            }
-        }
-        for (t, wt) in w.iter_mut().enumerate() {
-            let hp = |k: usize| r.hp[k][t];
-            if !cols.fixed[j] {
-                let pc = cols.pose0 + POSE_DIM * j;
-                for (c, x) in wt[pc..pc + POSE_DIM].iter_mut().enumerate() {
-                    *x = (0..4).map(|k| r.pose[k][c] * hp(k)).sum();
-                }
-            }
-            for (c, x) in wt[LEFT..LEFT + NI].iter_mut().enumerate() {
-                *x += r.left[0][c] * hp(0) + r.left[1][c] * hp(1);
-            }
-            for (c, x) in wt[RIGHT..NA].iter_mut().enumerate() {
-                *x += r.right[0][c] * hp(2) + r.right[1][c] * hp(3);
-            }
-            wt[N] += r.e[0] * hp(0) + r.e[1] * hp(1);
-        }
-        ee += r.e[0] * r.e[0] + r.e[1] * r.e[1];
-        ee += r.right[0][N - RIGHT].powi(2) + r.right[1][N - RIGHT].powi(2);
-    }
-    let [l00, l10, l11, l20, l21, l22] = cholesky3(&a).ok_or(Reject::Triangulation)?;
-    // forward substitution, column by column of W: the correction is W·Wᵀ
-    let [w0, w1, w2] = &mut w;
-    for &(r0, r1) in runs {
-        for g in r0..r1 {
-            w0[g] /= l00;
-            w1[g] = (w1[g] - l10 * w0[g]) / l11;
-            w2[g] = (w2[g] - l20 * w0[g] - l21 * w1[g]) / l22;
-        }
-    }
-    let chi2 = ee - (w0[N] * w0[N] + w1[N] * w1[N] + w2[N] * w2[N]);
-    if !chi2.is_finite() {
-        return Err(Reject::Triangulation);
-    }
-    let g = gram.as_mut_slice();
-    for (j, r) in rows.iter().enumerate() {
-        if !cols.fixed[j] {
-            r.add_pose_gram(g, cols.pose0 + POSE_DIM * j);
-        }
-        r.add_calib_gram(g);
-    }
-    let [w0, w1, w2] = &w;
-    for &(b0, b1) in runs {
-        for gb in b0..b1 {
-            let (x, y, z) = (w0[gb], w1[gb], w2[gb]);
-            let col = &mut g[gb * NA..gb * NA + NA];
-            for &(a0, a1) in runs.iter().take_while(|r| r.0 <= gb) {
-                let a1 = a1.min(gb + 1);
-                for (((t, p), q), r) in col[a0..a1]
-                    .iter_mut()
-                    .zip(&w0[a0..a1])
-                    .zip(&w1[a0..a1])
-                    .zip(&w2[a0..a1])
-                {
-                    *t -= p * x + q * y + r * z;
-                }
-            }
-        }
-    }
+    let mut f = TrackFactor::default();
+    let chi2 = f.form(cal, poses, obs, point, cols, sigma)?;
+    f.add_to(gram);
     Ok(chi2)
+}
+
+/// A track's information with its point projected out: the Schur complement
+/// HₓᵀHₓ − HₓᵀH_P (H_PᵀH_P)⁻¹ H_PᵀHₓ of the whitened rows, which is the Gram matrix of
+/// the 4m − 3 rows [`project_out`] leaves (NNᵀ = I − H_P(H_PᵀH_P)⁻¹H_Pᵀ for the left null
+/// space N), formed from each epoch's few non-zero blocks instead of dense rows.
+/// Formed first, added after: its χ² — that of the point-optimal residual to second
+/// order, even at a point triangulated before the last step of the state — decides
+/// whether it is added at all.
+pub struct TrackFactor {
+    rows: heapless::Vec<EpochRows, WINDOW>,
+    /// W = HᵀH_P·L⁻ᵀ by global column (L the Cholesky factor of H_PᵀH_P; unwhitened
+    /// H_P: the projector does not depend on its scale).
+    w: [[f64; NA]; 3],
+    /// The track's columns as runs of consecutive columns: its free poses, then the
+    /// calibration with the right-hand side.
+    runs: [(usize, usize); WINDOW + 1],
+    nruns: usize,
+    /// First column of each epoch's pose, `None` for the datum.
+    pose_cols: [Option<usize>; WINDOW],
+}
+
+impl Default for TrackFactor {
+    fn default() -> Self {
+        TrackFactor {
+            rows: heapless::Vec::new(),
+            w: [[0.0; NA]; 3],
+            runs: [(0, 0); WINDOW + 1],
+            nruns: 0,
+            pose_cols: [None; WINDOW],
+        }
+    }
+}
+
+impl TrackFactor {
+    /// Linearise the track at `point`; returns the χ² of its projected rows.
+    pub fn form<C: CameraModel>(
+        &mut self,
+        cal: &StereoCalibration<C>,
+        poses: &[Pose],
+        obs: &[[f64; 4]],
+        point: &Vector3<f64>,
+        cols: &Columns,
+        sigma: f64,
+    ) -> Result<f64, Reject> {
+        let s = 1.0 / sigma;
+        // filled as formed, not zeroed first: 4.7 KB per track and pass otherwise
+        self.rows.clear();
+        let mut nr = 0;
+        for (j, o) in obs.iter().enumerate() {
+            self.pose_cols[j] = (!cols.fixed[j]).then_some(cols.pose0 + POSE_DIM * j);
+            if let Some(pc) = self.pose_cols[j] {
+                if nr > 0 && self.runs[nr - 1].1 == pc {
+                    self.runs[nr - 1].1 += POSE_DIM;
+                } else {
+                    self.runs[nr] = (pc, pc + POSE_DIM);
+                    nr += 1;
+                }
+            }
+            self.rows
+                .push(EpochRows::new(cal, &poses[j], o, point, s)?)
+                .ok();
+        }
+        self.runs[nr] = (CALIB, NA);
+        self.nruns = nr + 1;
+        let mut a = Matrix3::<f64>::zeros();
+        let mut ee = 0.0;
+        let lo = self.runs[0].0;
+        self.w.iter_mut().for_each(|w| w[lo..].fill(0.0));
+        for (r, pc) in self.rows.iter().zip(self.pose_cols) {
+            for h in &r.hp {
+                for p in 0..3 {
+                    for q in 0..3 {
+                        a[(p, q)] += h[p] * h[q];
+                    }
+                }
+            }
+            for (t, wt) in self.w.iter_mut().enumerate() {
+                let hp = |k: usize| r.hp[k][t];
+                if let Some(pc) = pc {
+                    for (c, x) in wt[pc..pc + POSE_DIM].iter_mut().enumerate() {
+                        *x = (0..4).map(|k| r.pose[k][c] * hp(k)).sum::<f64>();
+                    }
+                }
+                for (c, x) in wt[LEFT..LEFT + NI].iter_mut().enumerate() {
+                    *x += r.left[0][c] * hp(0) + r.left[1][c] * hp(1);
+                }
+                for (c, x) in wt[RIGHT..NA].iter_mut().enumerate() {
+                    *x += r.right[0][c] * hp(2) + r.right[1][c] * hp(3);
+                }
+                wt[N] += r.e[0] * hp(0) + r.e[1] * hp(1);
+            }
+            ee += r.e[0] * r.e[0] + r.e[1] * r.e[1];
+            ee += r.right[0][N - RIGHT].powi(2) + r.right[1][N - RIGHT].powi(2);
+        }
+        let [l00, l10, l11, l20, l21, l22] = cholesky3(&a).ok_or(Reject::Triangulation)?;
+        // forward substitution, column by column of W: the correction is W·Wᵀ
+        let [w0, w1, w2] = &mut self.w;
+        for &(r0, r1) in &self.runs[..self.nruns] {
+            for g in r0..r1 {
+                w0[g] /= l00;
+                w1[g] = (w1[g] - l10 * w0[g]) / l11;
+                w2[g] = (w2[g] - l20 * w0[g] - l21 * w1[g]) / l22;
+            }
+        }
+        let chi2 = ee - (w0[N] * w0[N] + w1[N] * w1[N] + w2[N] * w2[N]);
+        if !chi2.is_finite() {
+            return Err(Reject::Triangulation);
+        }
+        Ok(chi2)
+    }
+
+    /// Add the formed information to `gram` (upper triangle).
+    pub fn add_to(&self, gram: &mut Gram) {
+        let g = gram.as_mut_slice();
+        for (r, pc) in self.rows.iter().zip(self.pose_cols) {
+            if let Some(pc) = pc {
+                r.add_pose_gram(g, pc);
+            }
+            r.add_calib_gram(g);
+        }
+        // −W·Wᵀ over one triangle from the track's first column: W is zero in the columns
+        // it does not touch (the datum, poses after its last), which leaves them as they
+        // are, and one contiguous segment per column vectorises where runs would not
+        let lo = self.runs[0].0;
+        let [w0, w1, w2] = &self.w;
+        for &(b0, b1) in &self.runs[..self.nruns] {
+            for gb in b0..b1 {
+                let (x, y, z) = (w0[gb], w1[gb], w2[gb]);
+                let t = &mut g[gb * NA + lo..=gb * NA + gb];
+                let n = t.len();
+                let (p, q, r) = (&w0[lo..lo + n], &w1[lo..lo + n], &w2[lo..lo + n]);
+                for i in 0..n {
+                    t[i] -= p[i] * x + q[i] * y + r[i] * z;
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -56,6 +56,15 @@ impl<C: CameraModel> State<C> {
         ok.then_some(s0)
     }
 
+    /// The pose and whether it is the datum of each slot (identity past the newest).
+    pub fn window(&self) -> ([Pose; WINDOW], [bool; WINDOW]) {
+        let slot = |j: usize| self.slots.get(j);
+        (
+            core::array::from_fn(|j| slot(j).map_or(Pose::identity(), |s| s.pose)),
+            core::array::from_fn(|j| slot(j).is_some_and(|s| s.fixed)),
+        )
+    }
+
     /// x ← x ⊞ δ.
     pub fn retract(&mut self, d: &StateVec) {
         for (i, s) in self.slots.iter_mut().enumerate() {
