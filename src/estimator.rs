@@ -135,8 +135,9 @@ struct Scratch {
     info: Information,
     /// Paper mode: the pass's SRE rows' Gram matrix over their own columns.
     sre_gram: SreGram,
-    /// Full mode: the track being added.
+    /// Full mode: the track being added, and [`track_quartiles`].
     factor: TrackFactor,
+    quartile: [f64; WINDOW + 1],
     /// Measurements in `gram`.
     merged: usize,
 }
@@ -184,6 +185,7 @@ impl<C: CameraModel> Estimator<C> {
             info: Information::zeros(),
             sre_gram: SreGram::default(),
             factor: TrackFactor::default(),
+            quartile: track_quartiles(),
             merged: 0,
         });
         Estimator {
@@ -670,7 +672,7 @@ impl<C: CameraModel> Estimator<C> {
                 Ok((p, c)) => {
                     self.scratch.point[i] = p;
                     self.scratch.chi2[i] = c;
-                    self.scratch.ratio[nr] = c / (4 * m - 3) as f64;
+                    self.scratch.ratio[nr] = c / self.scratch.quartile[m];
                     nr += 1;
                     None
                 }
@@ -717,7 +719,7 @@ impl<C: CameraModel> Estimator<C> {
                 Ok(s) => {
                     self.scratch.sre[i] = s.rows;
                     self.scratch.chi2[i] = s.chi2;
-                    self.scratch.ratio[nr] = s.chi2 / 2.0;
+                    self.scratch.ratio[nr] = s.chi2 / PAPER_QUARTILE;
                     nr += 1;
                     None
                 }
@@ -759,16 +761,35 @@ impl<C: CameraModel> Estimator<C> {
 }
 
 /// How much wider than nominal the gate must be: while the model is far off every
-/// residual is large and an absolute gate would reject everything. The lower quartile of
-/// χ²/dof (about 0.65 for the degrees of freedom here) is used, not the median, so that
-/// even a majority of wrong matches cannot widen the gate for themselves.
+/// residual is large and an absolute gate would reject everything. `r` holds each
+/// measurement's χ² over the lower quartile of its nominal distribution; their lower
+/// quartile is used, not the median, so that even a majority of wrong matches cannot
+/// widen the gate for themselves.
 fn gate_scale(r: &mut [f64]) -> Option<f64> {
     if r.len() < 3 {
         return None;
     }
     r.sort_unstable_by(|a, b| a.total_cmp(b));
-    Some(r[r.len() / 4] / 0.65)
+    Some(r[r.len() / 4])
 }
+
+/// Lower quartile of the χ² of a track over m epochs (4m − 3 dof), by m. Per track, not
+/// one χ²/dof figure: that quartile rises from 0.53 (5 dof) to 0.81 (29 dof), and a
+/// mixture of track lengths read as one held the gate ≈ 15 % above nominal for ever.
+fn track_quartiles() -> [f64; WINDOW + 1] {
+    core::array::from_fn(|m| {
+        if m < 2 {
+            1.0
+        } else {
+            chi2::quantile(4 * m - 3, 0.25)
+        }
+    })
+}
+
+/// What paper mode divides its χ² (2 dof) by for [`gate_scale`]: 2 × 0.65, its width
+/// as measured since it was written. Its rows' χ² is not χ²-distributed (the
+/// Gauss–Helmert whitening is first order), so their exact quartile is no better.
+const PAPER_QUARTILE: f64 = 1.3;
 
 /// Whether [`update_gate_scale`] may still narrow a gate of this width after the
 /// first pass (it never narrows below nominal, and only by 10 % or more).

@@ -600,13 +600,15 @@ impl TrackFactor {
             ee += r.right[0][N - RIGHT].powi(2) + r.right[1][N - RIGHT].powi(2);
         }
         let [l00, l10, l11, l20, l21, l22] = cholesky3(&a).ok_or(Reject::Triangulation)?;
-        // forward substitution, column by column of W: the correction is W·Wᵀ
+        // forward substitution, column by column of W: the correction is W·Wᵀ (by the
+        // diagonal's reciprocals: three divisions per track, not per column)
+        let (i00, i11, i22) = (1.0 / l00, 1.0 / l11, 1.0 / l22);
         let [w0, w1, w2] = &mut self.w;
         for &(r0, r1) in &self.runs[..self.nruns] {
             for g in r0..r1 {
-                w0[g] /= l00;
-                w1[g] = (w1[g] - l10 * w0[g]) / l11;
-                w2[g] = (w2[g] - l20 * w0[g] - l21 * w1[g]) / l22;
+                w0[g] *= i00;
+                w1[g] = (w1[g] - l10 * w0[g]) * i11;
+                w2[g] = (w2[g] - l20 * w0[g] - l21 * w1[g]) * i22;
             }
         }
         let chi2 = ee - (w0[N] * w0[N] + w1[N] * w1[N] + w2[N] * w2[N]);
