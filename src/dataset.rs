@@ -328,7 +328,7 @@ impl Record<'_> {
 
 /// Splits a CSV text into data records after checking its header: `header[..min]` or all
 /// of `header`. Lines are trimmed; empty lines are skipped; every record has as many
-/// fields as the header.
+/// fields as the header, and the last line ends with a line end.
 fn records<'a>(
     file: &'static str,
     text: &'a str,
@@ -365,7 +365,7 @@ fn records<'a>(
         ));
     }
     let names = &header[..found.len()];
-    lines
+    let records = lines
         .map(|(line, l)| {
             let fields: Vec<&str> = l.split(',').map(str::trim).collect();
             let r = Record {
@@ -393,7 +393,19 @@ fn records<'a>(
                 Ok(r)
             }
         })
-        .collect()
+        .collect::<Result<Vec<_>, _>>()?;
+    // A file cut inside its last field reads as a different, valid number: the last
+    // line too must end with a line end (as `Dataset::write` writes it).
+    let content = text.trim_end();
+    if !text[content.len()..].contains('\n') {
+        return Err(DatasetError::at(
+            file,
+            content.split('\n').count(),
+            "the last line has no line end: the file was cut short (a crash, a copy in \
+             progress?): delete that partial line, or end it with a newline if it is whole",
+        ));
+    }
+    Ok(records)
 }
 
 fn read_epochs(text: &str) -> Result<Vec<Epoch>, DatasetError> {

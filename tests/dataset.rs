@@ -265,7 +265,7 @@ fn toml_variants() {
 
 #[test]
 fn csv_tolerates_whitespace_crlf_blank_lines_and_header_only() {
-    let epochs = "\r\n epoch , t \r\n0, 0.0\r\n\r\n1 ,0.1\r\n  \r\n2,0.2";
+    let epochs = "\r\n epoch , t \r\n0, 0.0\r\n\r\n1 ,0.1\r\n  \r\n2,0.2\r\n  ";
     let tracks =
         "epoch,ul,vl,ur,vr,ul_prev,vl_prev,ur_prev,vr_prev,track\r\n2, 1,2,3,4,5,6,7,8 , 5\r\n\r\n";
     let d = read(
@@ -446,6 +446,21 @@ fn wrong_field_counts() {
 
     let m = error("epochs-short", &[("epochs.csv", Some("epoch,t\n0,0\n1\n"))]);
     assert_contains(&m, &["epochs.csv line 3, column 2 (t): missing"]);
+
+    // cut inside the last field: "0.25" → "0.2" would read as a valid number
+    for (name, text) in [
+        ("cut-epochs", "epoch,t\n0,0\n1,0.2"),
+        ("cut-header", "epoch,t"),
+    ] {
+        let m = error(name, &[("epochs.csv", Some(text))]);
+        let line = text.split('\n').count();
+        assert_contains(
+            &m,
+            &[&format!(
+                "epochs.csv line {line}: the last line has no line end"
+            )],
+        );
+    }
 }
 
 #[test]

@@ -467,7 +467,7 @@ fn dataset_folder_never_panics_and_refuses_truncated_files() {
     let dir = TempDir::new("malformed", "dataset");
     ds.write(&dir.0).unwrap();
     let mut f = Findings::default();
-    let (mut undetectable, mut ran) = (0, 0);
+    let mut ran = 0;
     for (k, name) in DATASET_FILES.iter().enumerate() {
         let path = dir.0.join(name);
         let original = std::fs::read(&path).unwrap();
@@ -492,12 +492,8 @@ fn dataset_folder_never_panics_and_refuses_truncated_files() {
                 if json && cut < content_end && r.is_ok() {
                     return Err("a cut-short truth.json was read as valid".into());
                 }
-                if csv && r.is_ok() && cut < content_end {
-                    // cut inside a line's last field: not detectable by a line reader
-                    let last = bytes.iter().rposition(|&b| b == b'\n');
-                    if last.is_none_or(|p| p + 1 < cut) {
-                        undetectable += 1;
-                    }
+                if csv && r.is_ok() && cut < content_end && !bytes.ends_with(b"\n") {
+                    return Err("a CSV cut inside a line was read as valid".into());
                 }
                 Ok(())
             });
@@ -525,10 +521,7 @@ fn dataset_folder_never_panics_and_refuses_truncated_files() {
         }
         std::fs::write(&path, &original).unwrap();
     }
-    eprintln!(
-        "dataset: {undetectable} cuts inside a line's last field read as a shorter number; \
-         {ran} damaged folders calibrated"
-    );
+    eprintln!("dataset: {ran} damaged folders calibrated");
     f.assert_clean("dataset folder");
 }
 
