@@ -488,31 +488,13 @@ impl EpochRows {
     }
 }
 
-/// The information of a track with its point projected out, added to `gram` (upper
-/// triangle; cost ‖H·δ − e‖² as for [`residuals`]); returns the χ² of its rows. See
-/// [`TrackFactor`]; `gram` is untouched on an error.
-pub fn add_track_information<C: CameraModel>(
-    cal: &StereoCalibration<C>,
-    poses: &[Pose],
-    obs: &[[f64; 4]],
-    point: &Vector3<f64>,
-    cols: &Columns,
-    sigma: f64,
-    gram: &mut Gram,
-) -> Result<f64, Reject> {
-    let mut f = TrackFactor::default();
-    let chi2 = f.form(cal, poses, obs, point, cols, sigma)?;
-    f.add_to(gram);
-    Ok(chi2)
-}
-
 /// A track's information with its point projected out: the Schur complement
 /// HₓᵀHₓ − HₓᵀH_P (H_PᵀH_P)⁻¹ H_PᵀHₓ of the whitened rows, which is the Gram matrix of
 /// the 4m − 3 rows [`project_out`] leaves (NNᵀ = I − H_P(H_PᵀH_P)⁻¹H_Pᵀ for the left null
-/// space N), formed from each epoch's few non-zero blocks instead of dense rows.
-/// Formed first, added after: its χ² — that of the point-optimal residual to second
-/// order, even at a point triangulated before the last step of the state — decides
-/// whether it is added at all.
+/// space N), formed from each epoch's few non-zero blocks instead of dense rows (cost
+/// ‖H·δ − e‖² as for [`residuals`]). Formed first, added after: its χ² — that of the
+/// point-optimal residual to second order, even at a point triangulated before the
+/// state's last step — decides whether it is added at all.
 pub struct TrackFactor {
     rows: heapless::Vec<EpochRows, WINDOW>,
     /// W = HᵀH_P·L⁻ᵀ by global column (L the Cholesky factor of H_PᵀH_P; unwhitened
@@ -539,7 +521,8 @@ impl Default for TrackFactor {
 }
 
 impl TrackFactor {
-    /// Linearise the track at `point`; returns the χ² of its projected rows.
+    /// Linearise the track at `point`; returns the χ² of its projected rows. The factor
+    /// holds nothing usable after an error.
     pub fn form<C: CameraModel>(
         &mut self,
         cal: &StereoCalibration<C>,

@@ -6,9 +6,7 @@ use srecal::calib::{Nominal, paper_truth};
 use srecal::camera::{CameraModel, RadialCamera};
 use srecal::layout::{CALIB, N, WINDOW, pose};
 use srecal::pose::{Pose, left_view, right_view};
-use srecal::reprojection::{
-    Columns, Geometry, add_track_information, project_out, residuals, triangulate,
-};
+use srecal::reprojection::{Columns, Geometry, TrackFactor, project_out, residuals, triangulate};
 use srecal::so3;
 use srecal::sre::{LOCAL, sre_rows};
 use srecal::srif::{Block, Gram, MAX_ROWS, StateVec};
@@ -242,7 +240,9 @@ fn track_information_equals_projected_rows() {
             let rows = residuals(&s.cal, ps, &obs, &pt, &cols, &mut block, &mut hp).unwrap();
             let (out, chi2) = project_out(&mut block, &mut hp, rows, pose(s0), sigma);
             let mut gram = Gram::zeros();
-            let c2 = add_track_information(&s.cal, ps, &obs, &pt, &cols, sigma, &mut gram).unwrap();
+            let mut factor = TrackFactor::default();
+            let c2 = factor.form(&s.cal, ps, &obs, &pt, &cols, sigma).unwrap();
+            factor.add_to(&mut gram);
             assert!((c2 - chi2).abs() < 1e-9 * (1.0 + chi2), "χ² {c2} vs {chi2}");
             let a = block.rows(0, out);
             let want = a.transpose() * a;
