@@ -623,10 +623,8 @@ impl<C: CameraModel> Estimator<C> {
             ) {
                 Ok(c2) => c2,
                 Err(e) => {
-                    if !retriangulate {
-                        st.cost += gate;
-                    }
                     st.rejected[e as usize] += 1;
+                    st.cost += gate;
                     continue;
                 }
             };
