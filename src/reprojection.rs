@@ -432,12 +432,14 @@ impl EpochRows {
         Ok(r)
     }
 
-    /// Add the rows' Gram matrix blocks that involve the pose (columns from `pc`) to `g`.
+    /// Add the rows' Gram matrix blocks that involve the pose (columns from `pc`) to `g`:
+    /// the diagonal block whole, not its upper triangle (a loop of fixed length
+    /// vectorises; see [`Gram`]), as in [`add_calib_gram`](Self::add_calib_gram).
     #[inline(always)]
     fn add_pose_gram(&self, g: &mut [f64], pc: usize) {
         let p = &self.pose;
         for b in 0..POSE_DIM {
-            let col = &mut g[(pc + b) * NA + pc..][..=b];
+            let col = &mut g[(pc + b) * NA + pc..][..POSE_DIM];
             for (a, t) in col.iter_mut().enumerate() {
                 *t += p[0][a] * p[0][b] + p[1][a] * p[1][b] + p[2][a] * p[2][b] + p[3][a] * p[3][b];
             }
@@ -468,7 +470,7 @@ impl EpochRows {
     fn add_calib_gram(&self, g: &mut [f64]) {
         let (l, q) = (&self.left, &self.right);
         for c in 0..NI {
-            let col = &mut g[(LEFT + c) * NA + LEFT..][..=c];
+            let col = &mut g[(LEFT + c) * NA + LEFT..][..NI];
             for (a, t) in col.iter_mut().enumerate() {
                 *t += l[0][a] * l[0][c] + l[1][a] * l[1][c];
             }
@@ -480,7 +482,7 @@ impl EpochRows {
         }
         g[N * NA + N] += x * x + y * y;
         for c in 0..RIGHT_COLS {
-            let col = &mut g[(RIGHT + c) * NA + RIGHT..][..=c];
+            let col = &mut g[(RIGHT + c) * NA + RIGHT..][..RIGHT_COLS];
             for (a, t) in col.iter_mut().enumerate() {
                 *t += q[0][a] * q[0][c] + q[1][a] * q[1][c];
             }

@@ -16,7 +16,7 @@ pub type StateVec = SVector<f64, N>;
 pub const MAX_ROWS: usize = 4 * WINDOW;
 pub type Block = SMatrix<f64, MAX_ROWS, NA>;
 /// Gram matrix [H | e]ᵀ[H | e] of whitened rows (cost ‖H·δ − e‖²); only the upper
-/// triangle is kept up to date.
+/// triangle is read (writers may fill diagonal blocks whole: fixed-length loops).
 pub type Gram = SMatrix<f64, NA, NA>;
 /// The information RᵀR of a factor (upper triangle).
 pub type Information = SMatrix<f64, N, N>;

@@ -261,6 +261,60 @@ fn track_information_equals_projected_rows() {
     }
 }
 
+/// What lets a later Gauss–Newton pass keep each track's point: after a step of the
+/// state, the factor's χ² at the point triangulated before the step is the
+/// re-triangulated χ² to within a small fraction of what the plain reprojection χ² at
+/// that stale point is off by.
+#[test]
+fn factor_chi2_at_a_stale_point_is_the_retriangulated_one() {
+    let s = state(4);
+    let geo = Geometry::default();
+    let sigma = 0.5;
+    let fixed = [true, false, false, false];
+    let cols = Columns {
+        pose0: pose(0),
+        fixed: &fixed,
+    };
+    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    let mut k = 0.0;
+    for p in points() {
+        let obs: Vec<[f64; 4]> = (0..4)
+            .map(|j| {
+                k += 1.0;
+                observe(&s, &p, j).map(|x| x + 0.5 * (k * 2.1f64).sin())
+            })
+            .collect();
+        let (stale, _) = triangulate(&s.cal, &poses, &obs, sigma, &geo).unwrap();
+        let (mut gaps, mut plain_gaps) = (Vec::new(), Vec::new());
+        for h in [1e-3, 2e-3] {
+            // a pass's step: every pose and calibration parameter moves
+            let mut moved = s.clone();
+            moved.retract(&StateVec::from_fn(|i, _| h * ((i as f64) * 0.77).sin()));
+            let ps: Vec<Pose> = moved.slots.iter().map(|x| x.pose).collect();
+            let (_, want) = triangulate(&moved.cal, &ps, &obs, sigma, &geo).unwrap();
+            let mut factor = TrackFactor::default();
+            let got = factor
+                .form(&moved.cal, &ps, &obs, &stale, &cols, sigma)
+                .unwrap();
+            let (mut block, mut hp) = (Block::zeros(), SMatrix::<f64, MAX_ROWS, 3>::zeros());
+            let rows =
+                residuals(&moved.cal, &ps, &obs, &stale, &cols, &mut block, &mut hp).unwrap();
+            let plain = block.column(N).rows(0, rows).norm_squared() / (sigma * sigma);
+            gaps.push((got - want).abs());
+            plain_gaps.push(plain - want);
+        }
+        // steps of 10⁻³ in every parameter (0.06° of stereo rotation: far larger than a
+        // later pass takes) move the stale point's plain χ² by 6–90; the factor's stays
+        // within a few hundredths of the re-triangulated one, and shrinks at least
+        // quadratically with the step
+        for (g, plain) in gaps.iter().zip(&plain_gaps) {
+            assert!(*g < 0.01 * plain, "{gaps:?} vs plain {plain_gaps:?}");
+        }
+        assert!(gaps[0] < 0.05, "{gaps:?}");
+        assert!(gaps[1] > 3.0 * gaps[0], "{gaps:?}");
+    }
+}
+
 #[test]
 fn degenerate_geometry_is_rejected_not_nan() {
     let s = state(3);
