@@ -23,8 +23,11 @@ pub struct Refiner {
     t: [f32; LEN],
     gx: [f32; LEN],
     gy: [f32; LEN],
-    /// The 12 rows of `dst` a patch's bilinear samples span, as floats.
+    /// The 12 rows of `dst` a patch's bilinear samples span, as floats, and the integer
+    /// position they were converted for (within one refinement: its steps mostly stay
+    /// within the same pixel).
     rows: [[f32; W + 1]; PATCH + 1],
+    rows_at: Option<(i32, i32)>,
 }
 
 impl Default for Refiner {
@@ -34,6 +37,7 @@ impl Default for Refiner {
             gx: [0.0; LEN],
             gy: [0.0; LEN],
             rows: [[0.0; W + 1]; PATCH + 1],
+            rows_at: None,
         }
     }
 }
@@ -89,6 +93,7 @@ impl Refiner {
         ];
         let hinv = inverse3(&h)?;
         let (mut px, mut py) = (x as f32, y as f32);
+        self.rows_at = None; // another `dst`, perhaps
         for _ in 0..MAX_ITER {
             let b = self.residual_moments(dst, px, py)?;
             let mut d = [0f32; 3];
@@ -125,14 +130,17 @@ impl Refiner {
         }
         let mask: [f32; W] = std::array::from_fn(|c| if c < PATCH { 1.0 } else { 0.0 });
         // the 12 rows the samples span, converted once (each row serves two patch rows)
-        let rows = &mut self.rows;
-        for (j, row) in rows.iter_mut().enumerate() {
-            let o = dst.index(ix - HALF, iy - HALF + j as i32);
-            let src: &[u8; W + 1] = dst.data[o..o + W + 1].try_into().unwrap();
-            for c in 0..W + 1 {
-                row[c] = src[c] as f32;
+        if self.rows_at != Some((ix, iy)) {
+            for (j, row) in self.rows.iter_mut().enumerate() {
+                let o = dst.index(ix - HALF, iy - HALF + j as i32);
+                let src: &[u8; W + 1] = dst.data[o..o + W + 1].try_into().unwrap();
+                for c in 0..W + 1 {
+                    row[c] = src[c] as f32;
+                }
             }
+            self.rows_at = Some((ix, iy));
         }
+        let rows = &self.rows;
         let (mut b0, mut b1, mut b2) = ([0f32; W], [0f32; W], [0f32; W]);
         for r in 0..PATCH {
             let (r0, r1) = (&rows[r], &rows[r + 1]);
