@@ -860,6 +860,18 @@ fn decode_all(bytes: &[u8]) -> (Vec<Record>, Summary) {
     (out, d.summary())
 }
 
+/// A case whose bytes must decode to no record at all (`why` says what it would mean).
+fn refused(f: &mut Findings, what: &str, bytes: &[u8], why: &str) {
+    f.case(what, bytes, || {
+        let (r, sum) = decode_all(bytes);
+        check_decoded(&r, &sum)?;
+        match r.first() {
+            Some(first) => Err(format!("{why}: {first:?}")),
+            None => Ok(()),
+        }
+    });
+}
+
 /// Every framed line lands in exactly one counter; every record is finite and in range.
 fn check_decoded(records: &[Record], s: &Summary) -> Result<(), String> {
     let landed = s.records
@@ -979,14 +991,12 @@ fn gnss_sentences_cut_short_or_with_wrong_checksums_give_no_record() {
         );
         for cut in 0..s.len() {
             let bytes = s.as_bytes()[..cut].to_vec();
-            f.case(&format!("{s} cut at {cut}"), &bytes, || {
-                let (r, sum) = decode_all(&bytes);
-                check_decoded(&r, &sum)?;
-                if !r.is_empty() {
-                    return Err(format!("a record from a cut sentence: {:?}", r[0]));
-                }
-                Ok(())
-            });
+            refused(
+                &mut f,
+                &format!("{s} cut at {cut}"),
+                &bytes,
+                "a record from a cut sentence",
+            );
         }
         // every other checksum, or 64 other CRCs, and the checksum damaged in form
         let star = s.rfind('*').unwrap();
@@ -1011,14 +1021,12 @@ fn gnss_sentences_cut_short_or_with_wrong_checksums_give_no_record() {
         wrong.push(s.replacen('*', "", 1));
         for w in wrong {
             let bytes = format!("{w}\r\n").into_bytes();
-            f.case(&format!("wrong checksum {w}"), &bytes, || {
-                let (r, sum) = decode_all(&bytes);
-                check_decoded(&r, &sum)?;
-                if !r.is_empty() {
-                    return Err(format!("decoded despite its checksum: {:?}", r[0]));
-                }
-                Ok(())
-            });
+            refused(
+                &mut f,
+                &format!("wrong checksum {w}"),
+                &bytes,
+                "decoded despite its checksum",
+            );
         }
     }
     f.assert_clean("GNSS cut sentences and wrong checksums");
