@@ -1,7 +1,6 @@
 //! The calibration quantities of step 1 (stereo) and step 2 (system), as values.
 
 use crate::camera::{CameraModel, RadialCamera, RadialParams};
-use crate::layout::CALIB_DIM;
 use crate::so3;
 use nalgebra::{Matrix3, Vector2, Vector3};
 
@@ -97,57 +96,6 @@ pub fn sim_system_truth() -> SystemCalibration {
     }
 }
 
-/// ∂ ln(depth)/∂(calibration) in layout order and internal units (see
-/// [`crate::state::State::retract`]), averaged over stereo points on a 9 × 7 grid of the
-/// left image at 23, 31 and 38 baselines (15, 20, 25 m for the paper's 0.65 m): how an
-/// error of the calibration scales step 1's structure, and with it its trajectory.
-/// Step 2 sees every increment scaled alike, which its scale cannot tell from its own
-/// error: that part of the scale's uncertainty is this vector against step 1's
-/// covariance. Numerical (central differences); evaluate it rarely.
-pub fn depth_scale_sensitivity(cal: &StereoCalibration) -> nalgebra::SVector<f64, CALIB_DIM> {
-    let base = crate::state::State::new(cal.clone());
-    let mean_log_depth = |c: &StereoCalibration| {
-        let (mut sum, mut n) = (0.0, 0);
-        for iu in 0..9 {
-            for iv in 0..7 {
-                let px = Vector2::new(
-                    cal.left.cx0 * (0.1 + 0.225 * iu as f64),
-                    cal.left.cy0 * (0.1 + 0.3 * iv as f64),
-                );
-                let ray = cal.left.unproject_ray(&px);
-                for depth in [23.0, 31.0, 38.0] {
-                    // the pixels of the point at this depth under `cal`, re-triangulated
-                    // under `c`
-                    let x = ray * (depth * cal.baseline.norm() / ray.z);
-                    let xr = cal.rot_rl.transpose() * (x - cal.baseline);
-                    let Some(right) = cal.right.project(&xr) else {
-                        continue;
-                    };
-                    let (a, rho) =
-                        ray_and_inverse_depth(c, [px.x, px.y], [right.pixel.x, right.pixel.y]);
-                    if rho > 0.0 && a.z > 0.0 {
-                        // depth: the point's left-camera z
-                        sum += (a.z / rho).ln();
-                        n += 1;
-                    }
-                }
-            }
-        }
-        sum / n.max(1) as f64
-    };
-    nalgebra::SVector::from_fn(|i, _| {
-        let h = 1e-4;
-        let at = |sign: f64| {
-            let mut s = base.clone();
-            let mut d = crate::srif::StateVec::zeros();
-            d[crate::layout::CALIB + i] = sign * h;
-            s.retract(&d);
-            mean_log_depth(&s.cal)
-        };
-        (at(1.0) - at(-1.0)) / (2.0 * h)
-    })
-}
-
 /// The left-camera ray (unit) of a stereo pair and the inverse depth along it (per
 /// baseline unit), from the two rays' closest approach; ρ = 0 for rays that do not
 /// converge in front (a far point, or noise beyond its parallax).
@@ -171,33 +119,4 @@ pub fn ray_and_inverse_depth(
     let lambda = (a.dot(b) - c * r.dot(b)) / det;
     let rho = if lambda > 0.0 { 1.0 / lambda } else { 0.0 };
     (a, rho)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Depth from disparity is proportional to the focal length: on an ideal rig,
-    /// raising both focal lengths by δ scales every depth by 1 + δ/f, so the two focal
-    /// sensitivities sum to 1/f; a principal point moved in both cameras alike leaves the
-    /// disparities, and so the depths, as they were.
-    #[test]
-    fn depth_scales_with_the_focal_length() {
-        let cam = RadialCamera::nominal(686.2, 319.5, 239.5);
-        let cal = StereoCalibration {
-            left: cam,
-            right: cam,
-            baseline: Vector3::new(0.65, 0.0, 0.0),
-            rot_rl: Matrix3::identity(),
-        };
-        let g = depth_scale_sensitivity(&cal);
-        let (f_left, f_right) = (g[0], g[crate::camera::NI]);
-        assert!(
-            ((f_left + f_right) * 686.2 - 1.0).abs() < 1e-3,
-            "{f_left} {f_right}"
-        );
-        let cx = g[1] + g[crate::camera::NI + 1];
-        assert!(cx.abs() < 1e-6, "{cx}");
-        assert!(g.iter().all(|x| x.is_finite()));
-    }
 }

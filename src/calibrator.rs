@@ -145,9 +145,6 @@ pub struct Calibrator {
     step2_quiet_until: u32,
     /// The last epoch's per-group statistics (step 1's three, then step 2's).
     pub stats: [GroupStat; 4],
-    /// ∂ ln(step 1's scale)/∂(calibration), from the starting calibration (it changes
-    /// to second order only): [`crate::calib::depth_scale_sensitivity`].
-    scale_sensitivity: SVector<f64, CALIB_DIM>,
 }
 
 impl Calibrator {
@@ -175,7 +172,6 @@ impl Calibrator {
             drift_cfg.enabled = false;
         }
         Calibrator {
-            scale_sensitivity: crate::calib::depth_scale_sensitivity(est.calibration()),
             est,
             step2: system.map(|(track, cfg)| Step2::new(Navigation::Track(track), cfg, &drift_cfg)),
             drift: ScoreTest::new(
@@ -290,7 +286,7 @@ impl Calibrator {
         if gnss_ok {
             self.push_step2(&rep, &mut detected);
         }
-        self.fill_system(&mut doc, &cov);
+        self.fill_system(&mut doc);
         doc.health = self.health.step(
             doc.health,
             DriftNews {
@@ -455,25 +451,15 @@ impl Calibrator {
         let _ = detected.push(g.flag);
     }
 
-    /// The system block of the document; `cov` is step 1's calibration covariance.
-    fn fill_system(&self, doc: &mut Document, cov: &SMatrix<f64, CALIB_DIM, CALIB_DIM>) {
+    /// The system block of the document.
+    fn fill_system(&self, doc: &mut Document) {
         let Some(s2) = self.step2.as_ref() else {
             return;
         };
         let Some(e) = s2.estimator.estimate() else {
             return;
         };
-        let mut sys = e.to_system_doc();
-        // Step 1's calibration error scales its whole trajectory alike; step 2's scale
-        // absorbs that unseen (its increments are not independent in it), so its
-        // uncertainty is added here: without it the scale read 5–9σ off over 600 epochs
-        // (README, "Step 2 through the whole chain").
-        let g = &self.scale_sensitivity;
-        let var_step1 = (g.transpose() * cov * g)[(0, 0)];
-        if var_step1.is_finite() {
-            sys.sigma.scale = (sys.sigma.scale.powi(2) + sys.scale.powi(2) * var_step1).sqrt();
-        }
-        doc.system = Some(sys);
+        doc.system = Some(e.to_system_doc());
         if s2
             .reject_fraction()
             .is_some_and(|f| f > self.limits.max_reject_fraction)
@@ -550,7 +536,10 @@ fn rotation_residual(pair: &EpochPair, rot_cb: &Matrix3<f64>) -> ([f64; 3], [f64
         .sum();
     (
         [e.x, e.y, e.z],
-        core::array::from_fn(|i| (pair.cov[(i, i)].max(0.0) + interp).sqrt()),
+        core::array::from_fn(|i| {
+            let var = pair.cov[(i, i)] + pair.sens.row(i).norm_squared();
+            (var.max(0.0) + interp).sqrt()
+        }),
     )
 }
 

@@ -100,14 +100,24 @@ pub struct EpochStats {
 }
 
 /// A pose leaving the window (its last measurement has been used) with the next one,
-/// and their joint covariance in (δθ, δX) of both: what step 2 needs for the increment
-/// ΔX = X_next − X and its correlation with the neighbouring increments.
+/// and their joint error in (δθ, δX) of both: what step 2 needs for the increment
+/// ΔX = X_next − X. The error is `sens`·u + w: u ~ N(0, I₁₇) the calibration's error
+/// in whitened form (the calibration error is R_cc⁻¹u), shared by every pose, and w
+/// the rest, Cov(w) = `cov`; the marginal covariance is `cov` + `sens`·`sens`ᵀ.
 #[derive(Clone, Copy, Debug)]
 pub struct FinalPose {
     pub epoch: u32,
     pub pose: Pose,
     pub next: Pose,
     pub cov: SMatrix<f64, 12, 12>,
+    pub sens: SMatrix<f64, 12, CALIB_DIM>,
+}
+
+impl FinalPose {
+    /// The two poses' marginal covariance (the calibration's share included).
+    pub fn marginal_cov(&self) -> SMatrix<f64, 12, 12> {
+        self.cov + self.sens * self.sens.transpose()
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -475,17 +485,19 @@ impl<C: CameraModel> Estimator<C> {
         let mut finalised = None;
         if self.state.slots.len() == WINDOW {
             let (old, next) = (self.state.slots[0], self.state.slots[1]);
-            let mut cov = self.srif.block_covariance::<12>(pose(0));
+            let (mut cov, mut sens) = self.srif.pose_given_calibration::<12>(pose(0));
             if old.fixed {
                 // the datum is exact: its block is the untouched identity of a fixed slot
                 cov.rows_mut(0, POSE_DIM).fill(0.0);
                 cov.columns_mut(0, POSE_DIM).fill(0.0);
+                sens.rows_mut(0, POSE_DIM).fill(0.0);
             }
             finalised = Some(FinalPose {
                 epoch: old.epoch,
                 pose: old.pose,
                 next: next.pose,
                 cov,
+                sens,
             });
             self.srif.slide(&self.cfg.new_pose_sigma);
             self.state.slots.remove(0);

@@ -1,6 +1,6 @@
 //! Crash-safe persistence of the calibration and of the filter state needed to resume.
 //!
-//! # The state file (`srecal.state/1`, JSON)
+//! # The state file (`srecal.state/2`, JSON)
 //! One JSON object: `schema`, `crate_version` (of the writer, for people), `epoch` and
 //! `t` of the last processed epoch, the current calibration `document`
 //! (`srecal.calibration/1`), `stereo` (step 1 in internal form: per camera the nominal
@@ -40,9 +40,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-pub const SCHEMA: &str = "srecal.state/1";
+pub const SCHEMA: &str = "srecal.state/2";
 const SCHEMA_PREFIX: &str = "srecal.state/";
-const VERSION: u32 = 1;
+/// 2: step 2 carries step 1's calibration error as consider columns (its factor is
+/// 13 × 31, each buffered pair has its 6 × 17 sensitivity); a version-1 state lacks them.
+const VERSION: u32 = 2;
 
 /// The whole state file.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -124,11 +126,13 @@ pub struct PairState {
     pub dx_local: [f64; 3],
     /// 6×6.
     pub cov: Vec<f64>,
+    /// 6×17.
+    pub sens: Vec<f64>,
     pub rot_c1: [f64; 9],
 }
 
 /// Sizes of the step-2 filter's flat matrices.
-pub const SYSTEM_R_SHAPE: (usize, usize) = (13, 14);
+pub const SYSTEM_R_SHAPE: (usize, usize) = (13, 13 + CALIB_DIM + 1);
 pub const SYSTEM_KRON_LEN: usize = 81;
 
 /// Why a state file was not used (one line each).
@@ -144,6 +148,9 @@ pub enum LoadError {
     FutureVersion {
         found: String,
         writer: Option<String>,
+    },
+    OlderVersion {
+        found: String,
     },
     /// Well-formed JSON without the fields of this schema (or mistyped ones).
     Fields(serde_json::Error),
@@ -177,6 +184,11 @@ impl std::fmt::Display for LoadError {
                     .as_deref()
                     .map(|w| format!(", crate {w}"))
                     .unwrap_or_default()
+            ),
+            LoadError::OlderVersion { found } => write!(
+                f,
+                "written by an older srecal ({found}), whose step-2 state lacks what this \
+                 build carries; this build reads {SCHEMA}"
             ),
             LoadError::Fields(e) => write!(f, "incomplete or mistyped state ({e})"),
             LoadError::Invalid(m) => write!(f, "unusable state: {m}"),
@@ -260,6 +272,7 @@ impl PairState {
             rot_rel: flat9(&p.rot_rel),
             dx_local: p.dx_local.into(),
             cov: p.cov.as_slice().to_vec(),
+            sens: p.sens.as_slice().to_vec(),
             rot_c1: flat9(&p.rot_c1),
         }
     }
@@ -274,6 +287,7 @@ impl PairState {
             rot_rel: mat9(&self.rot_rel),
             dx_local: Vector3::from(self.dx_local),
             cov: Matrix6::from_column_slice(&self.cov),
+            sens: SMatrix::from_column_slice(&self.sens),
             rot_c1: mat9(&self.rot_c1),
         }
     }
@@ -287,6 +301,13 @@ impl SystemState {
                 return Err(format!(
                     "system.pairs[{i}].cov has {} numbers, expected 36",
                     p.cov.len()
+                ));
+            }
+            if p.sens.len() != 6 * CALIB_DIM {
+                return Err(format!(
+                    "system.pairs[{i}].sens has {} numbers, expected {}",
+                    p.sens.len(),
+                    6 * CALIB_DIM
                 ));
             }
         }
@@ -502,6 +523,7 @@ fn check_schema(v: &serde_json::Value) -> Result<(), LoadError> {
                 .and_then(|w| w.as_str())
                 .map(String::from),
         }),
+        Some(n) if n >= 1 => Err(LoadError::OlderVersion { found: s.into() }),
         _ => Err(LoadError::Foreign {
             found: Some(s.into()),
         }),

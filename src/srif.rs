@@ -225,10 +225,55 @@ impl Srif {
     /// Marginal covariance of the K states from `col` on: with Y = R^-T E (E the unit
     /// columns col..col+K, by forward substitution), the block is Yᵀ Y.
     pub fn block_covariance<const K: usize>(&self, col: usize) -> SMatrix<f64, K, K> {
+        self.leading_covariance::<K, N>(col)
+    }
+
+    /// The K pose states from `col` on split into what the calibration explains and the
+    /// rest. With R = [A B; 0 C] (poses, calibration) the calibration error is C⁻¹u,
+    /// u ~ N(0, I), and the poses' error is G·u + w with G = −A⁻¹BC⁻¹ and w independent
+    /// of u, Cov(w) = A⁻¹A⁻ᵀ: returns (Cov(w), G) for those K states, so that their
+    /// marginal covariance is Cov(w) + G·Gᵀ. What step 2 needs to treat the calibration
+    /// error as one error shared by all increments, not as fresh noise in each.
+    pub fn pose_given_calibration<const K: usize>(
+        &self,
+        col: usize,
+    ) -> (SMatrix<f64, K, K>, SMatrix<f64, K, CALIB_DIM>) {
         let r = &*self.r;
-        let mut y = SMatrix::<f64, N, K>::zeros();
+        // M = B·C⁻¹, row by row (x·C = b: forward substitution over C's columns)
+        let mut m = SMatrix::<f64, CALIB, CALIB_DIM>::zeros();
+        for i in 0..CALIB {
+            for j in 0..CALIB_DIM {
+                let mut s = r[(i, CALIB + j)];
+                for l in 0..j {
+                    s -= m[(i, l)] * r[(CALIB + l, CALIB + j)];
+                }
+                m[(i, j)] = s / r[(CALIB + j, CALIB + j)];
+            }
+        }
+        // G = −A⁻¹M by back substitution (all rows below `col` are needed on the way)
+        for i in (0..CALIB).rev() {
+            for j in 0..CALIB_DIM {
+                let mut s = m[(i, j)];
+                for l in i + 1..CALIB {
+                    s -= r[(i, l)] * m[(l, j)];
+                }
+                m[(i, j)] = s / r[(i, i)];
+            }
+        }
+        let g = -m.fixed_view::<K, CALIB_DIM>(col, 0).into_owned();
+        (self.leading_covariance::<K, CALIB>(col), g)
+    }
+
+    /// The K states from `col` on of the covariance of the factor's leading `M` states
+    /// (the rest held fixed): Yᵀ Y with Y = A^-T E, A the leading M × M block.
+    fn leading_covariance<const K: usize, const M: usize>(
+        &self,
+        col: usize,
+    ) -> SMatrix<f64, K, K> {
+        let r = &*self.r;
+        let mut y = SMatrix::<f64, M, K>::zeros();
         for k in 0..K {
-            for i in 0..N {
+            for i in 0..M {
                 let mut s = if i == col + k { 1.0 } else { 0.0 };
                 for j in 0..i {
                     s -= r[(j, i)] * y[(j, k)];
@@ -241,7 +286,8 @@ impl Srif {
 }
 
 /// Process noise on the states `first..first + sigma.len()` of a square-root information
-/// factor [R | z] (n × n+1): x ← x + w with w ~ N(0, diag(σ²)), which re-opens their
+/// factor [R | Z] (n × C: Z the right-hand side and any columns that follow it along,
+/// such as consider parameters' columns): x ← x + w with w ~ N(0, diag(σ²)), which re-opens their
 /// uncertainty. The square-root time update: stack the noise prior and the factor in the
 /// variables (w, x_new) — R·x_old = z with x_old = x_new − E·w —, triangularise, and drop
 /// w's rows (marginalise it). Allocates: it runs when a drift has been detected, never
@@ -252,7 +298,7 @@ pub fn add_noise<const R: usize, const C: usize>(
     sigma: &[f64],
 ) {
     let (n, q) = (R, sigma.len());
-    assert!(C == n + 1 && first + q <= n);
+    assert!(C > n && first + q <= n);
     let mut m = nalgebra::DMatrix::<f64>::zeros(q + n, q + C);
     for (k, s) in sigma.iter().enumerate() {
         m[(k, k)] = 1.0 / s;
@@ -331,6 +377,36 @@ mod tests {
             }
             assert!(f.r[(i, i)] > 0.0);
         }
+    }
+
+    /// The split of a pose block by the calibration reproduces the dense covariance: the
+    /// marginal is Cov(w) + G·Gᵀ, the cross-covariance with the calibration G·C⁻ᵀ.
+    #[test]
+    fn pose_given_calibration_matches_the_dense_covariance() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let mut f = Srif::from_sigmas(&StateVec::from_element(0.7));
+        let mut block = SMatrix::<f64, 90, NA>::from_fn(|_, _| rng.gen_range(-1.0..1.0));
+        f.merge(&mut block, 90, 0);
+        let r = DMatrix::from_fn(N, N, |i, j| f.r[(i, j)]);
+        let inv = r.try_inverse().unwrap();
+        let p = &inv * inv.transpose();
+        let c_inv = inv.view((CALIB, CALIB), (CALIB_DIM, CALIB_DIM)).into_owned();
+        let col = POSE_DIM;
+        let (w, g) = f.pose_given_calibration::<12>(col);
+        let marginal = w + g * g.transpose();
+        let cross = DMatrix::from_fn(12, CALIB_DIM, |i, j| g.row(i).dot(&c_inv.row(j)));
+        for i in 0..12 {
+            for j in 0..12 {
+                let want = p[(col + i, col + j)];
+                assert!((marginal[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()), "{i} {j}");
+            }
+            for j in 0..CALIB_DIM {
+                let want = p[(col + i, CALIB + j)];
+                assert!((cross[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()), "{i} c{j}");
+            }
+        }
+        // the calibration explains part of the poses' uncertainty, not all of it
+        assert!(w.trace() > 0.0 && (g * g.transpose()).trace() > 0.0);
     }
 
     /// Merging random rows equals the normal-equation solution of the stacked system.

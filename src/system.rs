@@ -45,14 +45,24 @@
 //!   (AR(1) with φ = exp(−Δt/τ): the augmented-state fix for time-correlated GPS/INS
 //!   errors).
 //! - Step 1: increment k uses poses k−1 and k; [`FinalPose`](crate::estimator::FinalPose)
-//!   gives their joint covariance, from which the covariance of the LOCAL increment
-//!   (v_θ, v_X) follows exactly (a common drift of both poses cancels,
-//!   [`filter::increment_covariance`]). Successive local increments are treated as
-//!   independent (the random-walk model of visual odometry): the correlation between
-//!   them would need Cov(pose k−1, pose k+1), which step 1 does not emit. Here step 1's
-//!   increment noise is several times smaller than the GPS/INS increment noise, so this
-//!   approximation has little weight; non-overlapping pairs would throw away half the
-//!   data to remove it.
+//!   gives their joint error split in two: the part step 1's calibration error explains,
+//!   G·u (u ~ N(0, I₁₇) the whitened calibration error, G from step 1's joint factor),
+//!   and the rest, with its covariance. The local increment (v_θ, v_X) follows exactly
+//!   (a common drift of both poses cancels, [`filter::increment_covariance`]).
+//!   - The calibration's part is one error shared by every increment (a focal-length
+//!     error stretches the whole trajectory along the line of sight, which the scale and
+//!     the lever arm absorb unseen): carried as consider columns of the factor (Bierman),
+//!     not estimated, and its effect on the estimate, −R⁻¹R_c·u, enters the reported
+//!     sigmas. Treated as fresh noise per increment instead, the scale read 9σ off at 850
+//!     points per epoch and the lever arm x 29σ off at 250 (README). One u for all
+//!     epochs: each epoch's G is taken at that epoch's calibration uncertainty, so the
+//!     larger errors of early epochs count in full, as if perfectly correlated with the
+//!     later ones (conservative).
+//!   - The rest is treated as independent between successive increments (the
+//!     random-walk model of visual odometry): the correlation would need
+//!     Cov(pose k−1, pose k+1), which step 1 does not emit. Step 1's increment noise is
+//!     several times smaller than the GPS/INS increment noise, so this approximation has
+//!     little weight; non-overlapping pairs would throw away half the data to remove it.
 //!
 //!   Configure the same [`ErrorModel`] in [`TrackConfig`] (interpolated sigmas) and
 //!   [`SystemConfig`] (transitions). The track's interpolation allowance (a kink of the

@@ -181,7 +181,7 @@ fn finalised_poses_have_honest_covariances() {
             e.fixed_rows_mut::<3>(0)
                 .copy_from(&srecal::so3::log(&(t.rot.transpose() * f.pose.rot)));
             e.fixed_rows_mut::<3>(3).copy_from(&(f.pose.pos - t.pos));
-            let c: nalgebra::Matrix6<f64> = f.cov.fixed_view::<6, 6>(0, 0).into();
+            let c: nalgebra::Matrix6<f64> = f.marginal_cov().fixed_view::<6, 6>(0, 0).into();
             nees.push((e.transpose() * c.try_inverse().unwrap() * e)[0]);
         }
     }

@@ -141,8 +141,24 @@ fn bad_state_files_are_refused_with_their_reason() {
         ("no schema", "{\"epoch\": 3}".into(), "no \"schema\""),
         (
             "future version",
-            edit(&|v| v["schema"] = "srecal.state/2".into()),
-            "written by a newer srecal (srecal.state/2, crate 0.1.0)",
+            edit(&|v| v["schema"] = "srecal.state/3".into()),
+            "written by a newer srecal (srecal.state/3, crate 0.1.0)",
+        ),
+        (
+            "older version",
+            edit(&|v| v["schema"] = "srecal.state/1".into()),
+            "written by an older srecal (srecal.state/1)",
+        ),
+        (
+            "pair sensitivity size",
+            {
+                // a state of step 2 still buffering its pairs (epoch 12)
+                let early = states_during(&ds, &[12]).remove(0).to_json();
+                let mut v: serde_json::Value = serde_json::from_str(&early).unwrap();
+                v["system"]["pairs"][0]["sens"].as_array_mut().unwrap().pop();
+                v.to_string()
+            },
+            "system.pairs[0].sens has 101 numbers, expected 102",
         ),
         (
             "null for a number",
@@ -201,7 +217,7 @@ fn bad_state_files_are_refused_with_their_reason() {
             edit(&|v| {
                 v["system"]["filter"]["r"].as_array_mut().unwrap().pop();
             }),
-            "system.filter.r has 181 numbers",
+            "system.filter.r has 402 numbers",
         ),
         (
             "document NaN sigma as null",

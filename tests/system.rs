@@ -79,6 +79,8 @@ fn emulate_step1(cameras: &[TruePose], seed: u64) -> Vec<FinalPose> {
             pose: Pose { rot: c, pos: x },
             next: Pose { rot: c1, pos: x1 },
             cov,
+            // the emulated increments carry no calibration error
+            sens: SMatrix::zeros(),
         });
         c = c1;
         x = x1;
@@ -617,6 +619,62 @@ fn gauss_markov_errors_report() {
     // ≈ σ·√(2τ/T)·0.87: ~0.03° in heading, ~0.012° in roll and pitch
     assert!(gm.sum_sigma[4] / gm.n as f64 > 0.02 * DEG);
     assert!(naive.sum_sigma[4] / (naive.n as f64) < 0.01 * DEG);
+}
+
+/// Step 1's calibration error distorts its whole trajectory alike (a focal-length
+/// error scales it), so one error is shared by every increment. Emulated here as a
+/// scale error ε = σ_ε·u of the chain about the datum, u ~ N(0, 1) per seed, declared
+/// (or not) as the increments' sensitivity to u. Declared, step 2's sigmas carry it
+/// (consider columns) and the scale is honest; undeclared, the same increments read as
+/// independent and step 2 reports its own σ ≈ 70 ppm for an error of σ_ε = 1000 ppm.
+#[test]
+fn a_shared_step1_error_enters_the_sigmas() {
+    const SIGMA_EPS: f64 = 1e-3;
+    let noise = GnssNoise::GaussMarkov { tau_s: 20.0 };
+    let (mut declared, mut undeclared) = (Stats::default(), Stats::default());
+    for seed in 41..=46 {
+        let (ds, truth) = paper(seed, noise);
+        let times: Vec<f64> = ds.epochs.iter().map(|e| e.t).collect();
+        let u: f64 = gauss(&mut StdRng::seed_from_u64(seed));
+        let eps = SIGMA_EPS * u;
+        let x0 = truth.cameras[0].pos;
+        let mut fps = emulate_step1(&truth.cameras, seed);
+        for fp in &mut fps {
+            fp.pose.pos = x0 + (fp.pose.pos - x0) * (1.0 + eps);
+            fp.next.pos = x0 + (fp.next.pos - x0) * (1.0 + eps);
+        }
+        let run = |fps: &[FinalPose]| {
+            run_pairs(
+                &ds.gpsins,
+                &times,
+                fps,
+                &truth.system,
+                SystemConfig::default(),
+                TrackConfig::default(),
+            )
+        };
+        undeclared.add(&run(&fps));
+        for fp in &mut fps {
+            fp.sens
+                .fixed_view_mut::<3, 1>(3, 0)
+                .copy_from(&((fp.pose.pos - x0) * SIGMA_EPS));
+            fp.sens
+                .fixed_view_mut::<3, 1>(9, 0)
+                .copy_from(&((fp.next.pos - x0) * SIGMA_EPS));
+        }
+        let r = run(&fps);
+        print_run(&format!("shared scale error {:+.0} ppm, declared", eps * 1e6), &r);
+        for i in 0..7 {
+            assert!(r.z(i).abs() <= 3.0, "{}: err/σ {}", PARAM_NAMES[i], r.z(i));
+        }
+        // the shared error dominates the scale's sigma, and only it
+        assert!(r.est.sigma[6] > 0.8 * SIGMA_EPS, "{}", r.est.sigma[6]);
+        assert!(r.est.marginal_sigma[6] < 0.2 * SIGMA_EPS);
+        declared.add(&r);
+    }
+    undeclared.print("shared scale error, undeclared");
+    declared.print("shared scale error, declared");
+    assert!(undeclared.max_z[6] > 5.0, "{}", undeclared.max_z[6]);
 }
 
 // ------------------------------------------------------------------ excitation

@@ -473,7 +473,7 @@ fn focal_errors(cal: &Calibrator, truth: &SimTruth, k: u32) -> String {
 /// the finalised increments (datum units), minus 1, in ppm, per seed.
 fn trajectory_scale(seeds: u64, epochs: usize, points: usize) {
     println!(
-        "| seed | pixel σ | step-1 trajectory scale − 1 (ppm) | its 1σ from step 1's calibration covariance (ppm) |"
+        "| seed | pixel σ | step-1 trajectory scale − 1 (ppm) | step 2's scale 1σ (ppm) |"
     );
     println!("|---|---|---|---|");
     let first = first_seed(1);
@@ -492,9 +492,10 @@ fn trajectory_scale(seeds: u64, epochs: usize, points: usize) {
                 den += d_true.norm_squared();
             }
         }
-        let sens = srecal::calib::depth_scale_sensitivity(cal.estimator().calibration());
-        let cov = cal.estimator().calib_covariance();
-        let sd = (sens.transpose() * cov * sens)[(0, 0)].sqrt();
+        let sd = cal
+            .system_estimator()
+            .and_then(|s| s.estimate())
+            .map_or(f64::NAN, |e| e.sigma[6] / e.calibration.scale);
         println!(
             "| {seed} | {} | {:+.0} | {:.0} |",
             o.pixel_sigma,

@@ -11,6 +11,7 @@ use crate::chi2;
 use crate::dataset::SystemNominal;
 use crate::document::{RotationDoc, SystemDoc, SystemSigma};
 use crate::estimator::FinalPose;
+use crate::layout::CALIB_DIM;
 use crate::pose::Pose;
 use crate::so3::{self, exp, log, skew};
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3, Vector6};
@@ -20,12 +21,23 @@ pub const NE: usize = 6;
 /// Calibration parameters: la (3), δθ (3), δ ln s.
 pub const NP: usize = 7;
 const NPERS: usize = NE + NP;
-/// Working columns: e(t0), e(t1), p.
+/// Consider columns: step 1's calibration error, whitened (u of [`FinalPose`]). Not
+/// estimated: carried along (as a right-hand side is) so that its effect on the estimate,
+/// shared by every increment, enters the reported sigmas (Bierman's consider SRIF).
+pub const NC: usize = CALIB_DIM;
+/// Persistent columns: e, p, the consider columns, the right-hand side.
+const PC: usize = NPERS;
+const PRHS: usize = NPERS + NC;
+/// Working columns: e(t0), e(t1), p, the consider columns, the right-hand side.
 const NW: usize = 2 * NE + NP;
 const ROWS: usize = NPERS + NE + 6;
-const RHS: usize = NW;
-type Persistent = SMatrix<f64, NPERS, { NPERS + 1 }>;
-type Working = SMatrix<f64, ROWS, { NW + 1 }>;
+const WC: usize = NW;
+const RHS: usize = NW + NC;
+type Persistent = SMatrix<f64, NPERS, { PRHS + 1 }>;
+const _: () = assert!(
+    crate::persist::SYSTEM_R_SHAPE.0 == NPERS && crate::persist::SYSTEM_R_SHAPE.1 == PRHS + 1
+);
+type Working = SMatrix<f64, ROWS, { RHS + 1 }>;
 pub type ParamVec = SVector<f64, NP>;
 pub type ParamCov = SMatrix<f64, NP, NP>;
 
@@ -110,9 +122,12 @@ pub struct EpochPair {
     pub rot_rel: Matrix3<f64>,
     /// ΔX^c = C_c,0^n'ᵀ (X_L,1 − X_L,0), datum units, in the camera frame at t0.
     pub dx_local: Vector3<f64>,
-    /// Covariance of the errors (v_θ, v_X) of the increment: B̂ = B·Exp(v_θ),
-    /// ΔX̂^c = ΔX^c + v_X.
+    /// Covariance of the errors (v_θ, v_X) of the increment (B̂ = B·Exp(v_θ),
+    /// ΔX̂^c = ΔX^c + v_X) given step 1's calibration: the part of them that is fresh.
     pub cov: Matrix6<f64>,
+    /// Their sensitivity to step 1's whitened calibration error u (shared by all
+    /// increments): (v_θ, v_X) = `sens`·u + fresh noise.
+    pub sens: SMatrix<f64, 6, NC>,
     /// C_c,1^n' (only for the C_n'^n summary).
     pub rot_c1: Matrix3<f64>,
 }
@@ -126,6 +141,13 @@ pub fn increment_covariance(
     pose1: &Pose,
     cov: &SMatrix<f64, 12, 12>,
 ) -> Matrix6<f64> {
+    let j = increment_jacobian(pose0, pose1);
+    let v = j * cov * j.transpose();
+    (v + v.transpose()) * 0.5
+}
+
+/// ∂(v_θ, v_X)/∂(δθ0, δX0, δθ1, δX1) of [`increment_covariance`].
+fn increment_jacobian(pose0: &Pose, pose1: &Pose) -> SMatrix<f64, 6, 12> {
     let b = pose0.rot.transpose() * pose1.rot;
     let dx = pose0.rot.transpose() * (pose1.pos - pose0.pos);
     let mut j = SMatrix::<f64, 6, 12>::zeros();
@@ -137,15 +159,16 @@ pub fn increment_covariance(
         .copy_from(&-pose0.rot.transpose());
     j.fixed_view_mut::<3, 3>(3, 9)
         .copy_from(&pose0.rot.transpose());
-    let v = j * cov * j.transpose();
-    (v + v.transpose()) * 0.5
+    j
 }
 
 impl EpochPair {
+    /// `cov12` and `sens12`: the two poses' error split as in [`FinalPose`].
     pub fn new(
         pose0: &Pose,
         pose1: &Pose,
         cov12: &SMatrix<f64, 12, 12>,
+        sens12: &SMatrix<f64, 12, NC>,
         nav0: NavSample,
         nav1: NavSample,
     ) -> Self {
@@ -157,6 +180,7 @@ impl EpochPair {
             rot_rel: so3::orthonormalize(&(pose0.rot.transpose() * pose1.rot)),
             dx_local: pose0.rot.transpose() * (pose1.pos - pose0.pos),
             cov: increment_covariance(pose0, pose1, cov12),
+            sens: increment_jacobian(pose0, pose1) * sens12,
             rot_c1: pose1.rot,
         }
     }
@@ -168,6 +192,7 @@ impl EpochPair {
             &fp.pose,
             &fp.next,
             &fp.cov,
+            &fp.sens,
             track.at(t0)?,
             track.at(t1)?,
         ))
@@ -177,6 +202,7 @@ impl EpochPair {
         self.rot_rel.iter().all(|x| x.is_finite())
             && self.dx_local.iter().all(|x| x.is_finite())
             && self.cov.iter().all(|x| x.is_finite())
+            && self.sens.iter().all(|x| x.is_finite())
             && self.nav0.rot_bn.iter().all(|x| x.is_finite())
             && self.nav1.rot_bn.iter().all(|x| x.is_finite())
             && self.nav0.pos.iter().all(|x| x.is_finite())
@@ -196,11 +222,13 @@ pub struct SystemEstimate {
     pub calibration: SystemCalibration,
     /// Reported 1σ in state order: lever arm (m), bore-sight δθ (rad, camera frame),
     /// scale (absolute, s·σ_ln s). For held (unobserved) parameters the prior 1σ; for the
-    /// others their marginal including what holding the unobserved ones costs.
+    /// others their marginal including what holding the unobserved ones costs and what
+    /// step 1's calibration error, shared by all increments, adds.
     pub sigma: [f64; NP],
     /// Prior 1σ in the same units.
     pub prior_sigma: [f64; NP],
-    /// Marginal 1σ from the data and priors alone (no holding).
+    /// Marginal 1σ from the data and priors alone (no holding, step 1's calibration
+    /// taken as exact): what observability is judged by.
     pub marginal_sigma: [f64; NP],
     /// Information the data added, per parameter: 1/σ_marginal² − 1/σ_prior².
     pub information: [f64; NP],
@@ -327,8 +355,22 @@ impl Filter {
     fn p_block(&self) -> (SMatrix<f64, NP, NP>, ParamVec) {
         (
             self.r.fixed_view::<NP, NP>(NE, NE).into_owned(),
-            self.r.fixed_view::<NP, 1>(NE, NPERS).into_owned(),
+            self.r.fixed_view::<NP, 1>(NE, PRHS).into_owned(),
         )
+    }
+
+    /// What step 1's calibration error adds to the covariance of the estimate (held
+    /// parameters stay at their prior whatever it is): the estimate moves by −R_pp⁻¹·R_pc·u
+    /// with the consider columns R_pc and u ~ N(0, I).
+    fn consider_covariance(&self, rpp: &SMatrix<f64, NP, NP>, held: &[bool; NP]) -> Option<ParamCov> {
+        let zero = ParamVec::zeros();
+        let mut cov = ParamCov::zeros();
+        for k in 0..NC {
+            let col: ParamVec = self.r.fixed_view::<NP, 1>(NE, PC + k).into_owned();
+            let (d, _) = constrained_solve(rpp, &col, held, &zero, &self.prior_sigma)?;
+            cov += d * d.transpose();
+        }
+        Some(cov)
     }
 
     /// The prior mean as a δ about the current estimate.
@@ -666,7 +708,7 @@ impl SystemEstimator {
         let d = f.prior_delta();
         for i in 0..NP {
             f.r[(NE + i, NE + i)] = 1.0 / prior_sigma[i];
-            f.r[(NE + i, NPERS)] = d[i] / prior_sigma[i];
+            f.r[(NE + i, PRHS)] = d[i] / prior_sigma[i];
         }
         self.filter = Some(f);
         true
@@ -679,7 +721,7 @@ impl SystemEstimator {
         let f = self.filter.as_mut().expect("running");
         let Some((tc, sc)) = f.carried else {
             for i in 0..NE {
-                for j in 0..=NPERS {
+                for j in 0..=PRHS {
                     f.r[(i, j)] = 0.0;
                 }
                 f.r[(i, i)] = 1.0 / sigma[i];
@@ -752,7 +794,7 @@ impl SystemEstimator {
             for j in 0..NP {
                 s += f.r[(i, NE + j)] * d_lin[j];
             }
-            f.r[(i, NPERS)] -= s;
+            f.r[(i, PRHS)] -= s;
         }
         f.apply(&d_lin);
         f.carried = Some((pair.t1, s1));
@@ -770,6 +812,7 @@ impl SystemEstimator {
         let held = observed.map(|o| !o);
         let target = f.prior_delta();
         let (_, rep) = constrained_solve(&rpp, &zp, &held, &target, &f.prior_sigma)?;
+        let rep = rep + f.consider_covariance(&rpp, &held)?;
         let s = f.ln_scale.exp();
         let unit = |i: usize| if i == 6 { s } else { 1.0 };
         let sig = |c: &ParamCov, i: usize| c[(i, i)].max(0.0).sqrt() * unit(i);
@@ -819,7 +862,7 @@ impl SystemEstimator {
         let f = self.filter.as_ref()?;
         let (t, _) = f.carried?;
         let r: SMatrix<f64, NPERS, NPERS> = f.r.fixed_view::<NPERS, NPERS>(0, 0).into_owned();
-        let z: SVector<f64, NPERS> = f.r.fixed_view::<NPERS, 1>(0, NPERS).into_owned();
+        let z: SVector<f64, NPERS> = f.r.fixed_view::<NPERS, 1>(0, PRHS).into_owned();
         let inv = upper_inverse(&r)?;
         let x = inv * z;
         let cov = inv * inv.transpose();
@@ -865,7 +908,10 @@ fn load_persistent(w: &mut Working, r: &Persistent) {
         for j in 0..NP {
             w[(i, 2 * NE + j)] = r[(i, NE + j)];
         }
-        w[(i, RHS)] = r[(i, NPERS)];
+        for j in 0..NC {
+            w[(i, WC + j)] = r[(i, PC + j)];
+        }
+        w[(i, RHS)] = r[(i, PRHS)];
     }
 }
 
@@ -873,7 +919,7 @@ fn load_persistent(w: &mut Working, r: &Persistent) {
 /// keep the factor over (e(t1), p).
 fn store_persistent(r: &mut Persistent, w: &Working) {
     for i in 0..NPERS {
-        for j in 0..=NPERS {
+        for j in 0..=PRHS {
             r[(i, j)] = w[(NE + i, NE + j)];
         }
     }
@@ -967,9 +1013,16 @@ fn measurement_rows(w: &mut Working, f: &Filter, pair: &EpochPair, d_lin: &Param
     let Some(rw) = l.solve_lower_triangular(&rhs) else {
         return false;
     };
+    // the residuals' share of step 1's calibration error: T·sens·u, moved to the left
+    let Some(cw) = l.solve_lower_triangular(&(-(t * pair.sens))) else {
+        return false;
+    };
     for i in 0..6 {
         for k in 0..NW {
             w[(NPERS + NE + i, k)] = jw[(i, k)];
+        }
+        for k in 0..NC {
+            w[(NPERS + NE + i, WC + k)] = cw[(i, k)];
         }
         w[(NPERS + NE + i, RHS)] = rw[i];
     }
