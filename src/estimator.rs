@@ -148,9 +148,15 @@ struct Scratch {
     /// Full mode: the track being added, and [`track_quartiles`].
     factor: TrackFactor,
     quartile: [f64; WINDOW + 1],
+    /// The nominal gate by degrees of freedom (a track's 4m − 3, or 2): looked up, not
+    /// computed per track and pass.
+    gate_nominal: [f64; MAX_DOF + 1],
     /// Measurements in `gram`.
     merged: usize,
 }
+
+/// The most degrees of freedom of one measurement: a track over the whole window.
+const MAX_DOF: usize = 4 * WINDOW - 3;
 
 fn buffer<T: Clone>(v: T) -> Box<[T]> {
     vec![v; MAX_EPOCH_ROWS].into_boxed_slice()
@@ -196,6 +202,7 @@ impl<C: CameraModel> Estimator<C> {
             sre_gram: SreGram::default(),
             factor: TrackFactor::default(),
             quartile: track_quartiles(),
+            gate_nominal: core::array::from_fn(|dof| chi2::quantile(dof.max(1), cfg.gate_p)),
             merged: 0,
         });
         Estimator {
@@ -588,7 +595,7 @@ impl<C: CameraModel> Estimator<C> {
 
     /// χ² threshold of a measurement with `dof` degrees of freedom.
     fn gate(&self, dof: usize) -> f64 {
-        chi2::quantile(dof, self.cfg.gate_p) * self.gate_scale.max(1.0)
+        self.scratch.gate_nominal[dof] * self.gate_scale.max(1.0)
     }
 
     /// Full mode's pass: each finished track's point triangulated, its χ² gated, its

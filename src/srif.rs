@@ -225,7 +225,8 @@ impl Srif {
     /// Marginal covariance of the K states from `col` on: with Y = R^-T E (E the unit
     /// columns col..col+K, by forward substitution), the block is Yᵀ Y.
     pub fn block_covariance<const K: usize>(&self, col: usize) -> SMatrix<f64, K, K> {
-        self.leading_covariance::<K, N>(col)
+        let y = self.unit_solve::<K, N>(col);
+        y.transpose() * y
     }
 
     /// The K pose states from `col` on split into what the calibration explains and the
@@ -250,26 +251,14 @@ impl Srif {
                 m[(i, j)] = s / r[(CALIB + j, CALIB + j)];
             }
         }
-        // G = −A⁻¹M by back substitution (all rows below `col` are needed on the way)
-        for i in (0..CALIB).rev() {
-            for j in 0..CALIB_DIM {
-                let mut s = m[(i, j)];
-                for l in i + 1..CALIB {
-                    s -= r[(i, l)] * m[(l, j)];
-                }
-                m[(i, j)] = s / r[(i, i)];
-            }
-        }
-        let g = -m.fixed_view::<K, CALIB_DIM>(col, 0).into_owned();
-        (self.leading_covariance::<K, CALIB>(col), g)
+        // Yᵀ: the K rows of A⁻¹, by one forward substitution that serves both
+        let y = self.unit_solve::<K, CALIB>(col);
+        (y.transpose() * y, -(y.transpose() * m))
     }
 
-    /// The K states from `col` on of the covariance of the factor's leading `M` states
-    /// (the rest held fixed): Yᵀ Y with Y = A^-T E, A the leading M × M block.
-    fn leading_covariance<const K: usize, const M: usize>(
-        &self,
-        col: usize,
-    ) -> SMatrix<f64, K, K> {
+    /// Y = A^-T E over the factor's leading M × M block A, E the unit columns
+    /// col..col+K: its transpose is those K rows of A⁻¹.
+    fn unit_solve<const K: usize, const M: usize>(&self, col: usize) -> SMatrix<f64, M, K> {
         let r = &*self.r;
         let mut y = SMatrix::<f64, M, K>::zeros();
         for k in 0..K {
@@ -281,7 +270,7 @@ impl Srif {
                 y[(i, k)] = s / r[(i, i)];
             }
         }
-        y.transpose() * y
+        y
     }
 }
 
@@ -390,7 +379,9 @@ mod tests {
         let r = DMatrix::from_fn(N, N, |i, j| f.r[(i, j)]);
         let inv = r.try_inverse().unwrap();
         let p = &inv * inv.transpose();
-        let c_inv = inv.view((CALIB, CALIB), (CALIB_DIM, CALIB_DIM)).into_owned();
+        let c_inv = inv
+            .view((CALIB, CALIB), (CALIB_DIM, CALIB_DIM))
+            .into_owned();
         let col = POSE_DIM;
         let (w, g) = f.pose_given_calibration::<12>(col);
         let marginal = w + g * g.transpose();
@@ -398,11 +389,17 @@ mod tests {
         for i in 0..12 {
             for j in 0..12 {
                 let want = p[(col + i, col + j)];
-                assert!((marginal[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()), "{i} {j}");
+                assert!(
+                    (marginal[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()),
+                    "{i} {j}"
+                );
             }
             for j in 0..CALIB_DIM {
                 let want = p[(col + i, CALIB + j)];
-                assert!((cross[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()), "{i} c{j}");
+                assert!(
+                    (cross[(i, j)] - want).abs() < 1e-9 * (1.0 + want.abs()),
+                    "{i} c{j}"
+                );
             }
         }
         // the calibration explains part of the poses' uncertainty, not all of it

@@ -137,3 +137,36 @@ fn a_gps_ins_error_model_that_does_not_fit_is_flagged() {
     assert_eq!(flagged, 0);
     assert!(rejected * 100 < used, "{rejected} refused, {used} used");
 }
+
+/// Step 2 through the whole chain where step 1's calibration is weakest (250 points per
+/// epoch, 600 epochs, seed 3: its focal length ends ≈ 1 px = 4σ high). That error
+/// stretches every increment alike; counted as fresh noise per increment it put the
+/// lever arm x 29σ and the scale 3.5σ off. With step 1's calibration error carried as
+/// one shared error (consider columns) they are within 3.3σ and 2.3σ.
+#[test]
+fn step_1_calibration_error_enters_step_2_sigmas() {
+    use srecal::sim::GnssNoise;
+    let o = SimOptions {
+        epochs: 600,
+        points_per_epoch: 250,
+        gnss_noise: GnssNoise::GaussMarkov { tau_s: 20.0 },
+        ..SimOptions::paper(3)
+    };
+    let (ds, truth) = simulate_with_truth(&o);
+    let mut cal = Calibrator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+        system_inputs(&ds, ErrorModel::DEFAULT),
+        DriftConfig::default(),
+    );
+    let mut last = None;
+    for e in &ds.epochs {
+        last = Some(cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]).0);
+    }
+    let sys = last.unwrap().system.expect("step 2 ran");
+    let z_lever_x = (sys.lever_arm_m[0] - truth.system.lever_arm.x) / sys.sigma.lever_arm_m[0];
+    let z_scale = (sys.scale - truth.system.scale) / sys.sigma.scale;
+    println!("lever arm x {z_lever_x:+.2}σ, scale {z_scale:+.2}σ");
+    assert!(z_lever_x.abs() < 4.0, "lever arm x {z_lever_x}σ");
+    assert!(z_scale.abs() < 3.0, "scale {z_scale}σ");
+}

@@ -155,7 +155,10 @@ fn bad_state_files_are_refused_with_their_reason() {
                 // a state of step 2 still buffering its pairs (epoch 12)
                 let early = states_during(&ds, &[12]).remove(0).to_json();
                 let mut v: serde_json::Value = serde_json::from_str(&early).unwrap();
-                v["system"]["pairs"][0]["sens"].as_array_mut().unwrap().pop();
+                v["system"]["pairs"][0]["sens"]
+                    .as_array_mut()
+                    .unwrap()
+                    .pop();
                 v.to_string()
             },
             "system.pairs[0].sens has 101 numbers, expected 102",

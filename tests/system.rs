@@ -663,7 +663,10 @@ fn a_shared_step1_error_enters_the_sigmas() {
                 .copy_from(&((fp.next.pos - x0) * SIGMA_EPS));
         }
         let r = run(&fps);
-        print_run(&format!("shared scale error {:+.0} ppm, declared", eps * 1e6), &r);
+        print_run(
+            &format!("shared scale error {:+.0} ppm, declared", eps * 1e6),
+            &r,
+        );
         for i in 0..7 {
             assert!(r.z(i).abs() <= 3.0, "{}: err/σ {}", PARAM_NAMES[i], r.z(i));
         }

@@ -472,9 +472,7 @@ fn focal_errors(cal: &Calibrator, truth: &SimTruth, k: u32) -> String {
 /// Step 1's trajectory scale against the truth: Σ ΔX_est · ΔX_true / Σ |ΔX_true|² over
 /// the finalised increments (datum units), minus 1, in ppm, per seed.
 fn trajectory_scale(seeds: u64, epochs: usize, points: usize) {
-    println!(
-        "| seed | pixel σ | step-1 trajectory scale − 1 (ppm) | step 2's scale 1σ (ppm) |"
-    );
+    println!("| seed | pixel σ | step-1 trajectory scale − 1 (ppm) | step 2's scale 1σ (ppm) |");
     println!("|---|---|---|---|");
     let first = first_seed(1);
     for seed in first..first + seeds {

@@ -362,7 +362,11 @@ impl Filter {
     /// What step 1's calibration error adds to the covariance of the estimate (held
     /// parameters stay at their prior whatever it is): the estimate moves by −R_pp⁻¹·R_pc·u
     /// with the consider columns R_pc and u ~ N(0, I).
-    fn consider_covariance(&self, rpp: &SMatrix<f64, NP, NP>, held: &[bool; NP]) -> Option<ParamCov> {
+    fn consider_covariance(
+        &self,
+        rpp: &SMatrix<f64, NP, NP>,
+        held: &[bool; NP],
+    ) -> Option<ParamCov> {
         let zero = ParamVec::zeros();
         let mut cov = ParamCov::zeros();
         for k in 0..NC {
