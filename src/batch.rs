@@ -29,6 +29,17 @@ pub fn collect_tracks(ds: &Dataset) -> Vec<Track> {
     out
 }
 
+/// What [`Batch::solve`] holds at its starting value.
+#[derive(Clone, Copy, PartialEq)]
+pub enum Hold {
+    Nothing,
+    /// Poses only re-solved (e.g. the cost of a scaled calibration).
+    Calibration,
+    /// The calibration only (e.g. poses at the truth: what the poses' own uncertainty
+    /// does to the calibration).
+    Poses,
+}
+
 /// Batch state: calibration first (CALIB_DIM), then the poses of epochs 1.. (epoch 0 is
 /// the datum).
 pub struct Batch<C: CameraModel> {
@@ -153,7 +164,7 @@ impl<C: CameraModel> Batch<C> {
         prior: &SMatrix<f64, CALIB_DIM, 1>,
         prior_mean: &StereoCalibration<C>,
         iterations: usize,
-        freeze_calib: bool,
+        hold: Hold,
     ) -> Batch<C> {
         let mut b = Batch {
             cal,
@@ -177,17 +188,19 @@ impl<C: CameraModel> Batch<C> {
                 break;
             };
             let mut d = ch.solve(&g);
-            if freeze_calib {
-                // poses only: the calibration block of the step is zero, poses re-solved
-                let n = b.dim();
-                let ip = b
-                    .info
-                    .view((CALIB_DIM, CALIB_DIM), (n - CALIB_DIM, n - CALIB_DIM))
-                    .into_owned();
+            // a held block's step is zero, the other block re-solved alone
+            let n = b.dim();
+            let free = match hold {
+                Hold::Nothing => None,
+                Hold::Calibration => Some((CALIB_DIM, n - CALIB_DIM)),
+                Hold::Poses => Some((0, CALIB_DIM)),
+            };
+            if let Some((f0, nf)) = free {
+                let ip = b.info.view((f0, f0), (nf, nf)).into_owned();
                 let Some(cp) = ip.cholesky() else { break };
-                let dp = cp.solve(&g.rows(CALIB_DIM, n - CALIB_DIM).into_owned());
+                let dp = cp.solve(&g.rows(f0, nf).into_owned());
                 d.fill(0.0);
-                d.rows_mut(CALIB_DIM, n - CALIB_DIM).copy_from(&dp);
+                d.rows_mut(f0, nf).copy_from(&dp);
             }
             b.retract(&d);
             if d.amax() < 1e-10 {

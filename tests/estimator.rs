@@ -2,7 +2,7 @@
 //! Gauss–Newton over all epochs of the same problem, the simulation truth, and its own
 //! sigmas.
 
-use srecal::batch::{Batch, collect_tracks};
+use srecal::batch::{Batch, Hold, collect_tracks};
 use srecal::estimator::Mode;
 use srecal::layout::{CALIB_DIM, CALIB_NAMES};
 use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
@@ -48,7 +48,7 @@ fn filter_matches_batch_gauss_newton() {
         &cfg.prior_sigma,
         &nominal_calibration(&ds),
         10,
-        false,
+        Hold::Nothing,
     );
     let sb = batch.calib_sigma();
     let zero: Vec<usize> = (0..batch.dim())

@@ -9,7 +9,7 @@
 //! cost at f × 1.1 with poses re-optimised, and the χ² tail fractions at the truth.
 
 use nalgebra::Vector3;
-use srecal::batch::{Batch, collect_tracks};
+use srecal::batch::{Batch, Hold, collect_tracks};
 use srecal::calib::StereoCalibration;
 use srecal::chi2;
 use srecal::dataset::Dataset;
@@ -168,7 +168,7 @@ fn at_truth(seed: u64) {
             &cfg.prior_sigma,
             &nominal,
             0,
-            false,
+            Hold::Nothing,
         );
         let sb = bound.calib_sigma();
         let d = calib_diff(out.estimator.calibration(), &truth.stereo);
@@ -192,7 +192,7 @@ fn at_truth(seed: u64) {
         &cfg.prior_sigma,
         &nominal,
         5,
-        true,
+        Hold::Calibration,
     );
     let mut f11 = truth.stereo.clone();
     for c in [&mut f11.left, &mut f11.right] {
@@ -209,7 +209,7 @@ fn at_truth(seed: u64) {
         &cfg.prior_sigma,
         &nominal,
         5,
-        true,
+        Hold::Calibration,
     );
     println!(
         "robust cost with poses re-optimised: truth {:.1}, f × 1.1 {:.1} ({} tracks)",

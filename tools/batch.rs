@@ -4,8 +4,12 @@
 //! the batch information at the truth (the bundle-adjustment bound).
 //!
 //!     cargo run --release --example batch -- [seed]
+//!
+//! POINTS / EPOCHS: another density or length than the paper's (850, 92); NOISE: pixel
+//! σ (0.5); POSES=truth: the batch holds the poses at the truth and solves the
+//! calibration alone (what the poses' own uncertainty does to it).
 
-use srecal::batch::{Batch, collect_tracks};
+use srecal::batch::{Batch, Hold, collect_tracks};
 use srecal::estimator::Mode;
 use srecal::layout::{CALIB, CALIB_DIM, CALIB_NAMES};
 use srecal::metrics::map_error;
@@ -19,12 +23,17 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(1);
-    // POINTS / EPOCHS: another density or length than the paper's (850, 92)
-    let env = |k: &str| std::env::var(k).ok().and_then(|s| s.parse().ok());
+    let env = |k: &str| std::env::var(k).ok().and_then(|s| s.parse::<f64>().ok());
     let o = SimOptions {
-        points_per_epoch: env("POINTS").unwrap_or(850),
-        epochs: env("EPOCHS").unwrap_or(92),
+        points_per_epoch: env("POINTS").map_or(850, |p| p as usize),
+        epochs: env("EPOCHS").map_or(92, |e| e as usize),
+        pixel_sigma: env("NOISE").unwrap_or(0.5),
         ..SimOptions::paper(seed)
+    };
+    let hold = if std::env::var("POSES").is_ok_and(|p| p == "truth") {
+        Hold::Poses
+    } else {
+        Hold::Nothing
     };
     let (ds, truth) = simulate_with_truth(&o);
     let prior = PriorSigmas::default();
@@ -43,7 +52,7 @@ fn main() {
         &cfg.prior_sigma,
         &nominal,
         0,
-        false,
+        Hold::Nothing,
     );
     let batch = Batch::solve(
         est.calibration().clone(),
@@ -53,7 +62,7 @@ fn main() {
         &cfg.prior_sigma,
         &nominal,
         10,
-        false,
+        hold,
     );
     let (sb, s0) = (batch.calib_sigma(), bound.calib_sigma());
     let diff = {
