@@ -7,7 +7,8 @@
 //!
 //! POINTS / EPOCHS: another density or length than the paper's (850, 92); NOISE: pixel
 //! σ (0.5); POSES=truth: the batch holds the poses at the truth and solves the
-//! calibration alone (what the poses' own uncertainty does to it).
+//! calibration alone (what the poses' own uncertainty does to it); PASSES: the filter's
+//! most Gauss–Newton passes per epoch.
 
 use srecal::batch::{Batch, Hold, collect_tracks};
 use srecal::estimator::Mode;
@@ -37,7 +38,11 @@ fn main() {
     };
     let (ds, truth) = simulate_with_truth(&o);
     let prior = PriorSigmas::default();
-    let cfg = config(&ds, Mode::Full, &prior);
+    let mut cfg = config(&ds, Mode::Full, &prior);
+    if let Some(p) = env("PASSES") {
+        cfg.max_passes = (p as usize).max(1);
+        cfg.min_passes = cfg.min_passes.min(cfg.max_passes);
+    }
     let out = calibrate(&ds, nominal_calibration(&ds), cfg.clone(), |_| {});
     let est = out.estimator;
     let fcov = est.calib_covariance();
