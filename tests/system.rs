@@ -653,7 +653,8 @@ fn a_shared_step1_error_enters_the_sigmas() {
                 TrackConfig::default(),
             )
         };
-        undeclared.add(&run(&fps));
+        let plain = run(&fps);
+        undeclared.add(&plain);
         for fp in &mut fps {
             fp.sens
                 .fixed_view_mut::<3, 1>(3, 0)
@@ -667,6 +668,8 @@ fn a_shared_step1_error_enters_the_sigmas() {
             &format!("shared scale error {:+.0} ppm, declared", eps * 1e6),
             &r,
         );
+        // considered, not estimated: the estimate is the same, only its sigmas grow
+        assert_eq!(r.err, plain.err);
         for i in 0..7 {
             assert!(r.z(i).abs() <= 3.0, "{}: err/σ {}", PARAM_NAMES[i], r.z(i));
         }
