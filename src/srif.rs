@@ -222,13 +222,6 @@ impl Srif {
         inv * inv.transpose()
     }
 
-    /// Marginal covariance of the K states from `col` on: with Y = R^-T E (E the unit
-    /// columns col..col+K, by forward substitution), the block is Yᵀ Y.
-    pub fn block_covariance<const K: usize>(&self, col: usize) -> SMatrix<f64, K, K> {
-        let y = self.unit_solve::<K, N>(col);
-        y.transpose() * y
-    }
-
     /// The K pose states from `col` on split into what the calibration explains and the
     /// rest. With R = [A B; 0 C] (poses, calibration) the calibration error is C⁻¹u,
     /// u ~ N(0, I), and the poses' error is G·u + w with G = −A⁻¹BC⁻¹ and w independent
@@ -443,15 +436,11 @@ mod tests {
         assert!((r.transpose() * &r - &info).norm() < 1e-9 * info.norm());
         let cov = info.try_inverse().unwrap();
         let cc = f.calib_covariance();
-        let bc = f.block_covariance::<POSE_DIM>(6);
         for i in 0..CALIB_DIM {
             assert!(
                 (cc[(i, i)] - cov[(CALIB + i, CALIB + i)]).abs()
                     < 1e-9 * cov[(CALIB + i, CALIB + i)]
             );
-        }
-        for i in 0..POSE_DIM {
-            assert!((bc[(i, i)] - cov[(6 + i, 6 + i)]).abs() < 1e-9 * cov[(6 + i, 6 + i)]);
         }
     }
 

@@ -9,7 +9,7 @@
 //! square-root-information algebra per epoch (see `srif_flops`).
 
 use srecal::estimator::{EpochStats, Estimator, Mode};
-use srecal::layout::{N, NA, WINDOW};
+use srecal::layout::{CALIB, CALIB_DIM, N, NA, WINDOW};
 use srecal::offline::{PriorSigmas, config, nominal_calibration};
 use srecal::sim::{SimOptions, simulate};
 use srecal::srif::{Gram, Information, Srif, StateVec};
@@ -72,8 +72,10 @@ const SKIP: u32 = 2;
 ///   factorisation `N³/3` and its right-hand side `N²`.
 /// * `shift` (z = −R·e): `N(N+1)`; back substitution `solve`: `N²`.
 ///
-/// Per epoch: RᵀR of the pre-epoch factor, `N³/3`; once the window is full, the marginal
-/// covariance of the leaving pose by six triangular solves, `6·N²`.
+/// Per epoch: RᵀR of the pre-epoch factor, `N³/3`; once the window is full, the leaving
+/// pose pair split by the calibration (`Srif::pose_given_calibration`, P = the pose
+/// columns, D = the calibration's): B·C⁻¹ `P·D²`, twelve triangular solves `12·P²`, and
+/// the products `2·12·P·D + 12·12·P`.
 fn srif_flops(mode: Mode, s: &EpochStats) -> f64 {
     let n = N as f64;
     let acc = s.accepted as f64;
@@ -91,7 +93,8 @@ fn srif_flops(mode: Mode, s: &EpochStats) -> f64 {
     let merge = 1.5 * n * (n + 1.0) + n * n * n / 3.0 + n * n;
     let per_pass = gram + merge + n * (n + 1.0) + n * n;
     let slide = if s.epoch as usize >= WINDOW {
-        6.0 * n * n
+        let (p, d) = (CALIB as f64, CALIB_DIM as f64);
+        p * d * d + 12.0 * p * p + 24.0 * p * d + 144.0 * p
     } else {
         0.0
     };
