@@ -386,12 +386,17 @@ fn fresh(seeds: u64, epochs: usize) {
 }
 
 /// Step 2 through the whole calibrator (step 1 from the rows, not emulated): per seed
-/// the error of each system parameter at the last epoch and its |error|/σ. MODEL=white
-/// configures step 2 for white GPS/INS errors, GNSS=white simulates white ones.
+/// the error of each system parameter at the last epoch and its |error|/σ, and the scale
+/// against step 1's own trajectory (s_c times its scale, see [`trajectory_scale`]): what
+/// metric positions from step 1 through s_c are off by. MODEL=white configures step 2 for
+/// white GPS/INS errors, GNSS=white simulates white ones.
 fn step2(seeds: u64, epochs: usize, points: usize) {
     use srecal::system::PARAM_NAMES;
-    println!("| seed | {} |", PARAM_NAMES.join(" | "));
-    println!("|---|{}", "---|".repeat(PARAM_NAMES.len()));
+    println!(
+        "| seed | {} | scale vs step 1's trajectory |",
+        PARAM_NAMES.join(" | ")
+    );
+    println!("|---|{}", "---|".repeat(PARAM_NAMES.len() + 1));
     let mut max_z = [0.0f64; 7];
     for seed in 1..=seeds {
         let (ds, truth) = simulate_with_truth(&options(seed, epochs, points, None));
@@ -406,9 +411,15 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
             system_inputs(&ds, error_model()),
             DriftConfig::default(),
         );
-        let mut last = None;
+        let (mut num, mut den) = (0.0, 0.0);
         for e in &ds.epochs {
-            last = Some(cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]).0);
+            let (_, rep) = cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]);
+            if let Some(fp) = rep.finalised {
+                let k = fp.epoch as usize;
+                let d_true = truth.cameras[k + 1].pos - truth.cameras[k].pos;
+                num += (fp.next.pos - fp.pose.pos).dot(&d_true);
+                den += d_true.norm_squared();
+            }
             if std::env::var("STEP1").is_ok() && [91, 199, 399, 599, 999].contains(&e.index) {
                 eprintln!(
                     "seed {seed} epoch {}: {}",
@@ -425,14 +436,9 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
         let dl = c.lever_arm - t.lever_arm;
         let dr = so3::log(&(t.rot_cb.transpose() * c.rot_cb));
         let err = [dl.x, dl.y, dl.z, dr.x, dr.y, dr.z, c.scale - t.scale];
-        // the document's scale sigma carries step 1's share (Calibrator::fill_system)
-        let mut sigma = e.sigma;
-        if let Some(sys) = last.and_then(|d| d.system) {
-            sigma[6] = sys.sigma.scale;
-        }
         let cells: Vec<String> = (0..7)
             .map(|i| {
-                let z = err[i] / sigma[i];
+                let z = err[i] / e.sigma[i];
                 max_z[i] = max_z[i].max(z.abs());
                 let (v, unit) = match i {
                     0..=2 => (err[i] * 1e3, "mm"),
@@ -443,10 +449,15 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
                 format!("{v:+.1} {unit} ({z:+.2}σ){held}")
             })
             .collect();
-        println!("| {seed} | {} |", cells.join(" | "));
+        let metric = (c.scale / t.scale) * (num / den) - 1.0;
+        println!(
+            "| {seed} | {} | {:+.0} ppm |",
+            cells.join(" | "),
+            metric * 1e6
+        );
     }
     let z: Vec<String> = max_z.iter().map(|z| format!("{z:.2}")).collect();
-    println!("| max abs z | {} |", z.join(" | "));
+    println!("| max abs z | {} | |", z.join(" | "));
 }
 
 /// Step 1's focal-length errors at epoch `k` against the truth, in px and in its σ.
