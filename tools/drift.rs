@@ -12,9 +12,9 @@
 //! bump run epoch by epoch; `fresh [seeds] [epochs]`: the errors without a bump, the
 //! convergence a re-opening competes with. `step2 [seeds] [epochs] [points]`: step 2's
 //! errors and |error|/σ through the whole chain, and its scale against step 1's own
-//! trajectory (MODEL=white: step 2 assumes white
-//! GPS/INS errors; GNSS=white: they are; NOISE=px: pixel noise; INIT=truth: step 1 starts
-//! at the truth; STEP1=1: step 1's focal-length error along the way). `scale [seeds]
+//! trajectory (MODEL=white: step 2 assumes white GPS/INS errors; GNSS=white: they are;
+//! NOISE=px: pixel noise; INIT=truth: step 1 starts at the truth; STEP1=1: step 1's
+//! focal-length error along the way). `scale [seeds]
 //! [epochs] [points]`: step 1's trajectory scale against the truth and its 1σ from step
 //! 1's covariance. MODE=paper runs step 1 in paper mode; REOPEN=x sets the re-opening's
 //! fraction of the prior 1σ; FIRST=n starts `nominal` and `scale` at seed n. Bumps also
