@@ -312,9 +312,12 @@ impl Calibrator {
     ) {
         let info = r_prior.transpose() * r_prior;
         let delta = calib_difference(self.est.calibration(), prior).into();
-        let stats = self
-            .drift
-            .observe(&info, &self.est.calib_covariance(), &delta);
+        let stats = self.drift.observe(
+            &info,
+            &self.est.calib_covariance(),
+            &delta,
+            &SMatrix::zeros(),
+        );
         self.stats[..3].copy_from_slice(&stats);
         if !self.drift_cfg.enabled {
             return;
@@ -372,6 +375,7 @@ impl Calibrator {
         let before = observed(&s2.estimator)
             .then(|| s2.estimator.param_state())
             .flatten();
+        let sens_before = s2.estimator.consider_sensitivity();
         let pair = match &mut s2.nav {
             Navigation::Track(track) => EpochPair::from_final_pose(fp, t0, t1, track),
             Navigation::Live { cfg, tangent } => {
@@ -426,10 +430,18 @@ impl Calibrator {
             return;
         };
         let cov_post = param_covariance(s2);
+        // step 1's calibration error moved the estimate by (S⁺ − S⁻)·u: in a turn, where
+        // the pairs inform the bore-sight most, it pulls them all one way, which the test
+        // would otherwise read as a knock (seed 3 at 400 points: 1.03 × its threshold)
+        let shared = match (sens_before, s2.estimator.consider_sensitivity()) {
+            (Some(a), Some(b)) => (b - a) * (b - a).transpose(),
+            _ => SMatrix::zeros(),
+        };
         let stats = s2.drift.observe(
             &(r0.transpose() * r0),
             &cov_post,
             &param_difference(&cal1, &cal0),
+            &shared,
         );
         self.stats[3] = stats[0];
         if stats[0].alarm {

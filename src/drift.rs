@@ -92,15 +92,20 @@ impl<const N: usize, const G: usize> ScoreTest<N, G> {
         &self.groups
     }
 
-    /// One epoch: `info_prior` = I⁻, `cov_post` = P⁺, `delta` = c⁺ ⊟ c⁻.
+    /// One epoch: `info_prior` = I⁻, `cov_post` = P⁺, `delta` = c⁺ ⊟ c⁻, and `shared`
+    /// the covariance of the part of `delta` that errors outside the update's own model
+    /// explain (step 2: step 1's calibration error, which its consider columns carry and
+    /// which pulls every pair of a turn alike; zero where there is none).
     pub fn observe(
         &mut self,
         info_prior: &SMatrix<f64, N, N>,
         cov_post: &SMatrix<f64, N, N>,
         delta: &SVector<f64, N>,
+        shared: &SMatrix<f64, N, N>,
     ) -> [GroupStat; G] {
         let u = info_prior * delta;
-        let cov_u = info_prior - info_prior * cov_post * info_prior;
+        let cov_u =
+            info_prior - info_prior * cov_post * info_prior + info_prior * shared * info_prior;
         let mut out = [GroupStat::default(); G];
         for (k, g) in self.groups.iter().enumerate() {
             let (t, dof) = statistic(&u, &cov_u, g);
@@ -341,11 +346,59 @@ mod tests {
             let gain = p * h.transpose() * s.try_inverse().unwrap();
             let c_post = c + gain * (y - h * c);
             let p_post = p - gain * h * p;
-            out.push(test.observe(&p.try_inverse().unwrap(), &p_post, &(c_post - c)));
+            let none = SMatrix::zeros();
+            out.push(test.observe(&p.try_inverse().unwrap(), &p_post, &(c_post - c), &none));
             c = c_post;
             p = p_post;
         }
         out
+    }
+
+    /// An error shared by every epoch's measurements (y = H c + e + F b, b drawn once
+    /// per run and ignored by the update: step 1's calibration error in step 2) pulls the
+    /// updates alike; declared through `shared`, the statistic is χ² again. Mean over 60
+    /// runs × 40 epochs per group against its degrees of freedom.
+    #[test]
+    fn a_declared_shared_error_keeps_the_statistic_chi2() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
+        let (mut with, mut without, mut count) = ([0.0; 2], [0.0; 2], 0.0);
+        for _ in 0..60 {
+            let b = SVector::<f64, 2>::from_fn(|_, _| n());
+            let mut p = SMatrix::<f64, 5, 5>::identity() * 4.0;
+            let mut c = SVector::<f64, 5>::zeros();
+            // the estimate's sensitivity to b: c = c(b = 0) + S·b
+            let mut sens = SMatrix::<f64, 5, 2>::zeros();
+            let mut declared = ScoreTest::<5, 2>::new(GROUPS, 1, 0, 1e-6);
+            let mut plain = ScoreTest::<5, 2>::new(GROUPS, 1, 0, 1e-6);
+            for _ in 0..40 {
+                let h = SMatrix::<f64, 4, 5>::from_fn(|_, _| n());
+                let f = SMatrix::<f64, 4, 2>::from_fn(|_, _| n());
+                let y = f * b + SVector::<f64, 4>::from_fn(|_, _| n());
+                let s = h * p * h.transpose() + SMatrix::<f64, 4, 4>::identity();
+                let gain = p * h.transpose() * s.try_inverse().unwrap();
+                let c_post = c + gain * (y - h * c);
+                let p_post = p - gain * h * p;
+                let sens_post = sens + gain * (f - h * sens);
+                let d = sens_post - sens;
+                let info = p.try_inverse().unwrap();
+                let a = declared.observe(&info, &p_post, &(c_post - c), &(d * d.transpose()));
+                let z = plain.observe(&info, &p_post, &(c_post - c), &SMatrix::zeros());
+                for g in 0..2 {
+                    with[g] += a[g].t;
+                    without[g] += z[g].t;
+                }
+                count += 1.0;
+                (c, p, sens) = (c_post, p_post, sens_post);
+            }
+        }
+        for g in 0..2 {
+            let dof = GROUPS[g].len as f64;
+            let (w, o) = (with[g] / count, without[g] / count);
+            // the runs' draws of b correlate their epochs: a wide tolerance
+            assert!((w - dof).abs() < 0.15 * dof, "{g}: declared {w} vs {dof}");
+            assert!(o > 1.3 * dof, "{g}: undeclared {o} vs {dof}");
+        }
     }
 
     #[test]

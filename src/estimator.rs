@@ -13,7 +13,7 @@ use crate::dataset::Row;
 use crate::layout::{CALIB, CALIB_DIM, N, NA, POSE_DIM, WINDOW, pose};
 use crate::motion;
 use crate::pose::Pose;
-use crate::reprojection::{Columns, Geometry, Reject, TrackFactor, triangulate_from};
+use crate::reprojection::{Columns, Geometry, Reject, TrackFactor, midpoint};
 use crate::so3;
 use crate::sre::{LOCAL, Pixels, gauss_helmert_rows};
 use crate::srif::{Gram, Information, Srif, StateVec};
@@ -131,6 +131,8 @@ pub struct EpochReport {
 /// MAX_EPOCH_ROWS entries, allocated once.
 struct Scratch {
     point: Box<[Vector3<f64>]>,
+    /// Full mode: each track's point step from its last linearisation.
+    step: Box<[Vector3<f64>]>,
     chi2: Box<[f64]>,
     status: Box<[Option<Reject>]>,
     sre: Box<[SMatrix<f64, 2, { LOCAL + 1 }>]>,
@@ -191,6 +193,7 @@ impl<C: CameraModel> Estimator<C> {
         let prior_mean = state.clone();
         let scratch = Box::new(Scratch {
             point: buffer(Vector3::zeros()),
+            step: buffer(Vector3::zeros()),
             chi2: buffer(0.0),
             status: buffer(None),
             sre: buffer(SMatrix::zeros()),
@@ -598,110 +601,123 @@ impl<C: CameraModel> Estimator<C> {
         self.scratch.gate_nominal[dof] * self.gate_scale.max(1.0)
     }
 
-    /// Full mode's pass: each finished track's point triangulated, its χ² gated, its
-    /// information added. After the first pass the points stay where it triangulated
-    /// them and a track's χ² is its factor's: projecting the point out removes its error
-    /// to first order (the χ² is that of the point-optimal residual to second order in
-    /// the step since), so each view is linearised once per pass instead of twice. Not
-    /// while the gate may still narrow: that needs every track's χ² before any is gated.
+    /// Full mode's pass: each finished track linearised at its point (the rays' midpoint
+    /// on an epoch's first pass, then where the last pass's point step took it), its χ²
+    /// gated, its information added. That χ² is the point-optimal residual's to first
+    /// order in the point's error (the point is projected out), so the point needs no
+    /// Gauss–Newton of its own. While the gate is being re-estimated (an epoch's first
+    /// pass, and later ones while it may still narrow) it needs every track's χ² before
+    /// any is gated: the tracks are added as they come, and the few that the new gate
+    /// refuses are taken out again.
     fn full_pass(&mut self, first: bool) -> EpochStats {
-        let retriangulate = first || gate_may_narrow(self.gate_scale);
-        if retriangulate {
-            self.triangulate_tracks(first);
-        }
-        let mut st = EpochStats::default();
-        let sigma = self.cfg.pixel_sigma;
-        let (poses, fixed) = self.state.window();
-        for (i, t) in self.tracks.finished().iter().enumerate() {
-            st.measurements += 1;
-            let m = t.obs().len();
-            let gate = self.gate(4 * m - 3);
-            let sc = &mut *self.scratch;
-            if let Some(e) = sc.status[i] {
-                st.rejected[e as usize] += 1;
-                st.cost += gate;
-                continue;
-            }
-            if retriangulate && sc.chi2[i] > gate {
-                st.rejected[Reject::Gate as usize] += 1;
-                st.cost += gate;
-                continue;
-            }
-            let s0 = self.state.slots_of(t.first_epoch, m).unwrap_or(0);
-            let cols = Columns {
-                pose0: pose(s0),
-                fixed: &fixed[s0..s0 + m],
-            };
-            let c2 = match sc.factor.form(
-                &self.state.cal,
-                &poses[s0..s0 + m],
-                t.obs(),
-                &sc.point[i],
-                &cols,
-                sigma,
-            ) {
-                Ok(c2) => c2,
-                Err(e) => {
-                    st.rejected[e as usize] += 1;
-                    st.cost += gate;
+        let regate = first || gate_may_narrow(self.gate_scale);
+        let mut nr = 0;
+        for i in 0..self.tracks.finished().len() {
+            // refused ones get a fresh start while the gate is still being found
+            let restart = first || (regate && self.scratch.status[i].is_some());
+            if self.linearise_track(i, restart) {
+                let m = self.tracks.finished()[i].obs().len();
+                let gate = self.gate(4 * m - 3);
+                let sc = &mut *self.scratch;
+                if regate {
+                    sc.ratio[nr] = sc.chi2[i] / sc.quartile[m];
+                    nr += 1;
+                } else if sc.chi2[i] > gate {
                     continue;
                 }
-            };
-            if !retriangulate {
-                sc.chi2[i] = c2;
-                if c2 > gate {
-                    st.rejected[Reject::Gate as usize] += 1;
-                    st.cost += gate;
-                    continue;
+                sc.factor.add_to(&mut sc.gram);
+                sc.merged += 1;
+            }
+        }
+        if regate {
+            update_gate_scale(
+                &mut self.gate_scale,
+                &mut self.rescaled,
+                &mut self.scratch.ratio[..nr],
+                first,
+            );
+            for i in 0..self.tracks.finished().len() {
+                let m = self.tracks.finished()[i].obs().len();
+                let refused =
+                    self.scratch.status[i].is_none() && self.scratch.chi2[i] > self.gate(4 * m - 3);
+                if refused && self.linearise_track(i, false) {
+                    let sc = &mut *self.scratch;
+                    sc.factor.subtract_from(&mut sc.gram);
+                    sc.merged -= 1;
                 }
             }
-            st.cost += sc.chi2[i];
-            sc.factor.add_to(&mut sc.gram);
-            sc.merged += 1;
-            st.accepted += 1;
-            st.chi2 += c2;
-            st.dof += 4 * m - 3;
         }
-        st
+        self.pass_stats()
     }
 
-    /// Triangulate every finished track (from its last point after the first pass) and
-    /// re-estimate the gate width from their χ².
-    fn triangulate_tracks(&mut self, first: bool) {
-        let mut nr = 0;
-        let (poses, _) = self.state.window();
-        for (i, t) in self.tracks.finished().iter().enumerate() {
-            let m = t.obs().len();
-            let Some(s0) = self.state.slots_of(t.first_epoch, m) else {
-                self.scratch.status[i] = Some(Reject::Triangulation);
-                continue;
-            };
-            let warm =
-                (!first && self.scratch.status[i].is_none()).then_some(&self.scratch.point[i]);
-            self.scratch.status[i] = match triangulate_from(
-                &self.state.cal,
-                &poses[s0..s0 + m],
-                t.obs(),
-                self.cfg.pixel_sigma,
-                &self.cfg.geometry,
-                warm,
-            ) {
-                Ok((p, c)) => {
-                    self.scratch.point[i] = p;
-                    self.scratch.chi2[i] = c;
-                    self.scratch.ratio[nr] = c / self.scratch.quartile[m];
-                    nr += 1;
-                    None
-                }
-                Err(e) => Some(e),
-            };
+    /// Linearise finished track `i` into the scratch factor at its point (from the
+    /// midpoint of its rays when `restart`, else where it was), recording its χ² and
+    /// point step, or why it was refused. Whether it was linearised.
+    fn linearise_track(&mut self, i: usize, restart: bool) -> bool {
+        let t = &self.tracks.finished()[i];
+        let m = t.obs().len();
+        let sc = &mut *self.scratch;
+        let Some(s0) = self.state.slots_of(t.first_epoch, m) else {
+            sc.status[i] = Some(Reject::Triangulation);
+            return false;
+        };
+        let (poses, fixed) = self.state.window();
+        let poses = &poses[s0..s0 + m];
+        if restart {
+            match midpoint(&self.state.cal, poses, t.obs(), &self.cfg.geometry) {
+                Ok(p) => (sc.point[i], sc.status[i]) = (p, None),
+                Err(e) => sc.status[i] = Some(e),
+            }
         }
-        update_gate_scale(
-            &mut self.gate_scale,
-            &mut self.rescaled,
-            &mut self.scratch.ratio[..nr],
-            first,
-        );
+        if sc.status[i].is_some() {
+            return false;
+        }
+        let cols = Columns {
+            pose0: pose(s0),
+            fixed: &fixed[s0..s0 + m],
+        };
+        match sc.factor.form(
+            &self.state.cal,
+            poses,
+            t.obs(),
+            &sc.point[i],
+            &cols,
+            self.cfg.pixel_sigma,
+            &self.cfg.geometry,
+        ) {
+            Ok(lin) => (sc.chi2[i], sc.step[i]) = (lin.chi2, lin.point_step),
+            Err(e) => sc.status[i] = Some(e),
+        }
+        sc.status[i].is_none()
+    }
+
+    /// The pass's statistics from each finished track's status and χ², once the gate is
+    /// settled; and each point moved by its step, for the next pass.
+    fn pass_stats(&mut self) -> EpochStats {
+        let mut st = EpochStats::default();
+        for (i, t) in self.tracks.finished().iter().enumerate() {
+            let dof = 4 * t.obs().len() - 3;
+            let gate = self.gate(dof);
+            let sc = &mut *self.scratch;
+            st.measurements += 1;
+            let refused = match sc.status[i] {
+                Some(e) => Some(e),
+                None => {
+                    sc.point[i] += sc.step[i];
+                    (sc.chi2[i] > gate).then_some(Reject::Gate)
+                }
+            };
+            if let Some(e) = refused {
+                st.rejected[e as usize] += 1;
+                st.cost += gate;
+            } else {
+                st.accepted += 1;
+                st.cost += sc.chi2[i];
+                st.chi2 += sc.chi2[i];
+                st.dof += dof;
+            }
+        }
+        st
     }
 
     fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {

@@ -121,9 +121,41 @@ pub fn triangulate<C: CameraModel>(
     triangulate_from(cal, poses, obs, sigma, geo, None)
 }
 
-/// [`triangulate`], starting Gauss–Newton from `start` when given (a later pass over the
-/// same track: the point moved little, one or two iterations suffice, and the parallax
-/// test the first pass made is not repeated).
+/// The linear midpoint of a track's rays: the point nearest to all of them, the start of
+/// triangulation. Refused when no two rays are far enough apart to fix a point.
+pub fn midpoint<C: CameraModel>(
+    cal: &StereoCalibration<C>,
+    poses: &[Pose],
+    obs: &[[f64; 4]],
+    geo: &Geometry,
+) -> Result<Vector3<f64>, Reject> {
+    let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
+    let mut dirs = [Vector3::zeros(); MAX_ROWS / 2];
+    let mut nd = 0;
+    for (j, o) in obs.iter().enumerate() {
+        for (cam, v) in views(cal, poses, j).iter().enumerate() {
+            let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
+            // the midpoint's normal equations
+            let p = Matrix3::identity() - d * d.transpose();
+            a += p;
+            b += p * v.centre;
+            dirs[nd] = d;
+            nd += 1;
+        }
+    }
+    // one pair of rays wide enough apart suffices (the first, the stereo pair of the
+    // first epoch, mostly is): stop at it rather than take the widest
+    let cos_min = geo.min_parallax.cos();
+    let wide = (0..nd).any(|i| (i + 1..nd).any(|k| dirs[i].dot(&dirs[k]) < cos_min));
+    if !wide {
+        return Err(Reject::Parallax);
+    }
+    Ok(solve3(&cholesky3(&a).ok_or(Reject::Triangulation)?, &b))
+}
+
+/// [`triangulate`], starting Gauss–Newton from `start` when given (the point moved
+/// little since it was last triangulated: one or two iterations suffice, and the
+/// parallax test is not repeated), else from the [`midpoint`].
 pub fn triangulate_from<C: CameraModel>(
     cal: &StereoCalibration<C>,
     poses: &[Pose],
@@ -132,7 +164,10 @@ pub fn triangulate_from<C: CameraModel>(
     geo: &Geometry,
     start: Option<&Vector3<f64>>,
 ) -> Result<(Vector3<f64>, f64), Reject> {
-    // Linear midpoint of all rays, then Gauss–Newton on the pixel residuals.
+    let mut point = match start {
+        Some(p) => *p,
+        None => midpoint(cal, poses, obs, geo)?,
+    };
     // each iteration below revisits every view: form them once
     let none = View {
         rot: Matrix3::zeros(),
@@ -143,35 +178,6 @@ pub fn triangulate_from<C: CameraModel>(
         *v = views(cal, poses, j);
     }
     let all = &all[..obs.len()];
-    let mut point = match start {
-        // a later pass: the rays passed the parallax test in the first, and the
-        // calibration moved them by a tiny fraction of the gate since
-        Some(p) => *p,
-        None => {
-            let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
-            let mut dirs = [Vector3::zeros(); MAX_ROWS / 2];
-            let mut nd = 0;
-            for (o, vs) in obs.iter().zip(all) {
-                for (cam, v) in vs.iter().enumerate() {
-                    let d = (v.rot * camera(cal, cam).unproject_ray(&pixel(o, cam))).normalize();
-                    // the midpoint's normal equations
-                    let p = Matrix3::identity() - d * d.transpose();
-                    a += p;
-                    b += p * v.centre;
-                    dirs[nd] = d;
-                    nd += 1;
-                }
-            }
-            // one pair of rays wide enough apart suffices (the first, the stereo pair
-            // of the first epoch, mostly is): stop at it rather than take the widest
-            let cos_min = geo.min_parallax.cos();
-            let wide = (0..nd).any(|i| (i + 1..nd).any(|k| dirs[i].dot(&dirs[k]) < cos_min));
-            if !wide {
-                return Err(Reject::Parallax);
-            }
-            solve3(&cholesky3(&a).ok_or(Reject::Triangulation)?, &b)
-        }
-    };
     let mut chi2 = 0.0;
     for iter in 0..8 {
         let (mut h, mut g) = (Matrix3::zeros(), Vector3::zeros());
@@ -360,6 +366,12 @@ const _: () = assert!(
     RIGHT == LEFT + NI && BASELINE == RIGHT + NI && ROT_RL == BASELINE + 2 && N == ROT_RL + 3
 );
 
+/// `t ± d`: the one place where adding and taking out information differ.
+#[inline(always)]
+fn acc<const ADD: bool>(t: &mut f64, d: f64) {
+    if ADD { *t += d } else { *t -= d }
+}
+
 /// One epoch's four whitened rows (the left camera's two, then the right's) by the
 /// column blocks they touch, and their point Jacobian (unwhitened): fixed-size blocks, so
 /// that their products with each other unroll instead of walking column lists.
@@ -392,12 +404,17 @@ impl EpochRows {
         o: &[f64; 4],
         point: &Vector3<f64>,
         s: f64,
+        geo: &Geometry,
     ) -> Result<EpochRows, Reject> {
         let rt_pose = pose.rot.transpose();
         let y = rt_pose * (point - pose.pos);
         let sy = skew(&y);
         let rt = cal.rot_rl.transpose();
         let xr = rt * (y - cal.baseline);
+        let in_range = |x: &Vector3<f64>| x.z > geo.min_depth && x.z < geo.max_depth;
+        if !(in_range(&y) && in_range(&xr)) {
+            return Err(Reject::Depth);
+        }
         let [pl, pr] = cal.left.project_pair(&y, &cal.right, &xr);
         let (pl, pr) = (pl.ok_or(Reject::Depth)?, pr.ok_or(Reject::Depth)?);
         let (el, er) = (pixel(o, 0) - pl.pixel, pixel(o, 1) - pr.pixel);
@@ -436,55 +453,58 @@ impl EpochRows {
     /// the diagonal block whole, not its upper triangle (a loop of fixed length
     /// vectorises; see [`Gram`]), as in [`add_calib_gram`](Self::add_calib_gram).
     #[inline(always)]
-    fn add_pose_gram(&self, g: &mut [f64], pc: usize) {
+    fn add_pose_gram<const ADD: bool>(&self, g: &mut [f64], pc: usize) {
         let p = &self.pose;
         for b in 0..POSE_DIM {
             let col = &mut g[(pc + b) * NA + pc..][..POSE_DIM];
             for (a, t) in col.iter_mut().enumerate() {
-                *t += p[0][a] * p[0][b] + p[1][a] * p[1][b] + p[2][a] * p[2][b] + p[3][a] * p[3][b];
+                acc::<ADD>(
+                    t,
+                    p[0][a] * p[0][b] + p[1][a] * p[1][b] + p[2][a] * p[2][b] + p[3][a] * p[3][b],
+                );
             }
         }
         for c in 0..NI {
             let (x, y) = (self.left[0][c], self.left[1][c]);
             let col = &mut g[(LEFT + c) * NA + pc..][..POSE_DIM];
             for (a, t) in col.iter_mut().enumerate() {
-                *t += p[0][a] * x + p[1][a] * y;
+                acc::<ADD>(t, p[0][a] * x + p[1][a] * y);
             }
         }
         for c in 0..RIGHT_COLS {
             let (x, y) = (self.right[0][c], self.right[1][c]);
             let col = &mut g[(RIGHT + c) * NA + pc..][..POSE_DIM];
             for (a, t) in col.iter_mut().enumerate() {
-                *t += p[2][a] * x + p[3][a] * y;
+                acc::<ADD>(t, p[2][a] * x + p[3][a] * y);
             }
         }
         let (x, y) = (self.e[0], self.e[1]);
         let col = &mut g[N * NA + pc..][..POSE_DIM];
         for (a, t) in col.iter_mut().enumerate() {
-            *t += p[0][a] * x + p[1][a] * y;
+            acc::<ADD>(t, p[0][a] * x + p[1][a] * y);
         }
     }
 
     /// Add the rows' Gram matrix blocks within the calibration and right-hand side.
     #[inline(always)]
-    fn add_calib_gram(&self, g: &mut [f64]) {
+    fn add_calib_gram<const ADD: bool>(&self, g: &mut [f64]) {
         let (l, q) = (&self.left, &self.right);
         for c in 0..NI {
             let col = &mut g[(LEFT + c) * NA + LEFT..][..NI];
             for (a, t) in col.iter_mut().enumerate() {
-                *t += l[0][a] * l[0][c] + l[1][a] * l[1][c];
+                acc::<ADD>(t, l[0][a] * l[0][c] + l[1][a] * l[1][c]);
             }
         }
         let (x, y) = (self.e[0], self.e[1]);
         let col = &mut g[N * NA + LEFT..][..NI];
         for (a, t) in col.iter_mut().enumerate() {
-            *t += l[0][a] * x + l[1][a] * y;
+            acc::<ADD>(t, l[0][a] * x + l[1][a] * y);
         }
-        g[N * NA + N] += x * x + y * y;
+        acc::<ADD>(&mut g[N * NA + N], x * x + y * y);
         for c in 0..RIGHT_COLS {
             let col = &mut g[(RIGHT + c) * NA + RIGHT..][..RIGHT_COLS];
             for (a, t) in col.iter_mut().enumerate() {
-                *t += q[0][a] * q[0][c] + q[1][a] * q[1][c];
+                acc::<ADD>(t, q[0][a] * q[0][c] + q[1][a] * q[1][c]);
             }
         }
     }
@@ -522,9 +542,22 @@ impl Default for TrackFactor {
     }
 }
 
+/// What [`TrackFactor::form`] found besides the information.
+#[derive(Clone, Copy, Debug)]
+pub struct Linearised {
+    /// χ² of the projected rows: that of the point-optimal residual, to first order in
+    /// the point's distance from its optimum.
+    pub chi2: f64,
+    /// The Gauss–Newton step of the point alone, (H_PᵀH_P)⁻¹H_Pᵀe: where the next
+    /// linearisation should put it.
+    pub point_step: Vector3<f64>,
+}
+
 impl TrackFactor {
-    /// Linearise the track at `point`; returns the χ² of its projected rows. The factor
-    /// holds nothing usable after an error.
+    /// Linearise the track at `point`. Refused like a triangulation: a view out of the
+    /// depth range, a point whose largest 1σ exceeds `geo.max_rel_sigma` of its range.
+    /// The factor holds nothing usable after an error.
+    #[allow(clippy::too_many_arguments)]
     pub fn form<C: CameraModel>(
         &mut self,
         cal: &StereoCalibration<C>,
@@ -533,7 +566,8 @@ impl TrackFactor {
         point: &Vector3<f64>,
         cols: &Columns,
         sigma: f64,
-    ) -> Result<f64, Reject> {
+        geo: &Geometry,
+    ) -> Result<Linearised, Reject> {
         let s = 1.0 / sigma;
         // filled as formed, not zeroed first: 4.7 KB per track and pass otherwise
         self.rows.clear();
@@ -549,7 +583,7 @@ impl TrackFactor {
                 }
             }
             self.rows
-                .push(EpochRows::new(cal, &poses[j], o, point, s)?)
+                .push(EpochRows::new(cal, &poses[j], o, point, s, geo)?)
                 .ok();
         }
         self.runs[nr] = (CALIB, NA);
@@ -584,7 +618,14 @@ impl TrackFactor {
             ee += r.e[0] * r.e[0] + r.e[1] * r.e[1];
             ee += r.right[0][N - RIGHT].powi(2) + r.right[1][N - RIGHT].powi(2);
         }
-        let [l00, l10, l11, l20, l21, l22] = cholesky3(&a).ok_or(Reject::Triangulation)?;
+        let l = cholesky3(&a).ok_or(Reject::Triangulation)?;
+        // poorly determined point: its largest 1σ against its range (the trace bounds
+        // the largest eigenvalue: cheap and conservative)
+        let worst = (inverse_trace3(&l) * sigma * sigma).sqrt();
+        if !(worst < geo.max_rel_sigma * (point - poses[0].pos).norm()) {
+            return Err(Reject::Triangulation);
+        }
+        let [l00, l10, l11, l20, l21, l22] = l;
         // forward substitution, column by column of W: the correction is W·Wᵀ (by the
         // diagonal's reciprocals: three divisions per track, not per column)
         let (i00, i11, i22) = (1.0 / l00, 1.0 / l11, 1.0 / l22);
@@ -597,20 +638,37 @@ impl TrackFactor {
             }
         }
         let chi2 = ee - (w0[N] * w0[N] + w1[N] * w1[N] + w2[N] * w2[N]);
-        if !chi2.is_finite() {
+        // column N of W is L⁻¹H_Pᵀe/σ: the point's step is σ·L⁻ᵀ of it
+        let x2 = w2[N] * i22;
+        let x1 = (w1[N] - l21 * x2) * i11;
+        let x0 = (w0[N] - l10 * x1 - l20 * x2) * i00;
+        let point_step = Vector3::new(x0, x1, x2) * sigma;
+        if !(chi2.is_finite() && point_step.iter().all(|x| x.is_finite())) {
             return Err(Reject::Triangulation);
         }
-        Ok(chi2)
+        Ok(Linearised { chi2, point_step })
     }
 
     /// Add the formed information to `gram` (upper triangle).
     pub fn add_to(&self, gram: &mut Gram) {
+        self.accumulate::<true>(gram);
+    }
+
+    /// Take the formed information out of `gram` again (a track added before the
+    /// pass's gate was known, and refused by it): exactly what [`add_to`](Self::add_to)
+    /// added, to rounding.
+    pub fn subtract_from(&self, gram: &mut Gram) {
+        self.accumulate::<false>(gram);
+    }
+
+    #[inline(always)]
+    fn accumulate<const ADD: bool>(&self, gram: &mut Gram) {
         let g = gram.as_mut_slice();
         for (r, pc) in self.rows.iter().zip(self.pose_cols) {
             if let Some(pc) = pc {
-                r.add_pose_gram(g, pc);
+                r.add_pose_gram::<ADD>(g, pc);
             }
-            r.add_calib_gram(g);
+            r.add_calib_gram::<ADD>(g);
         }
         // −W·Wᵀ over one triangle from the track's first column: W is zero in the columns
         // it does not touch (the datum, poses after its last), which leaves them as they
@@ -624,7 +682,7 @@ impl TrackFactor {
                 let n = t.len();
                 let (p, q, r) = (&w0[lo..lo + n], &w1[lo..lo + n], &w2[lo..lo + n]);
                 for i in 0..n {
-                    t[i] -= p[i] * x + q[i] * y + r[i] * z;
+                    acc::<ADD>(&mut t[i], -(p[i] * x + q[i] * y + r[i] * z));
                 }
             }
         }

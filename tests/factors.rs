@@ -241,7 +241,10 @@ fn track_information_equals_projected_rows() {
             let (out, chi2) = project_out(&mut block, &mut hp, rows, pose(s0), sigma);
             let mut gram = Gram::zeros();
             let mut factor = TrackFactor::default();
-            let c2 = factor.form(&s.cal, ps, &obs, &pt, &cols, sigma).unwrap();
+            let c2 = factor
+                .form(&s.cal, ps, &obs, &pt, &cols, sigma, &geo)
+                .unwrap()
+                .chi2;
             factor.add_to(&mut gram);
             assert!((c2 - chi2).abs() < 1e-9 * (1.0 + chi2), "χ² {c2} vs {chi2}");
             let a = block.rows(0, out);
@@ -294,8 +297,9 @@ fn factor_chi2_at_a_stale_point_is_the_retriangulated_one() {
             let (_, want) = triangulate(&moved.cal, &ps, &obs, sigma, &geo).unwrap();
             let mut factor = TrackFactor::default();
             let got = factor
-                .form(&moved.cal, &ps, &obs, &stale, &cols, sigma)
-                .unwrap();
+                .form(&moved.cal, &ps, &obs, &stale, &cols, sigma, &geo)
+                .unwrap()
+                .chi2;
             let (mut block, mut hp) = (Block::zeros(), SMatrix::<f64, MAX_ROWS, 3>::zeros());
             let rows =
                 residuals(&moved.cal, &ps, &obs, &stale, &cols, &mut block, &mut hp).unwrap();
@@ -312,6 +316,68 @@ fn factor_chi2_at_a_stale_point_is_the_retriangulated_one() {
         }
         assert!(gaps[0] < 0.05, "{gaps:?}");
         assert!(gaps[1] > 3.0 * gaps[0], "{gaps:?}");
+    }
+}
+
+/// A track linearised away from its point's optimum reports the Gauss–Newton step of
+/// the point: the point plus that step is the triangulated optimum, to second order in
+/// how far off it was (what lets a pass put the point for the next without
+/// triangulating). And taking a factor out of a Gram matrix undoes adding it.
+#[test]
+fn the_point_step_reaches_the_optimum_and_subtraction_undoes_addition() {
+    let s = state(4);
+    let geo = Geometry::default();
+    let sigma = 0.5;
+    let fixed = [true, false, false, false];
+    let cols = Columns {
+        pose0: pose(0),
+        fixed: &fixed,
+    };
+    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    let mut k = 0.0;
+    for p in points() {
+        let obs: Vec<[f64; 4]> = (0..4)
+            .map(|j| {
+                k += 1.0;
+                observe(&s, &p, j).map(|x| x + 0.5 * (k * 1.7f64).sin())
+            })
+            .collect();
+        let (best, _) = triangulate(&s.cal, &poses, &obs, sigma, &geo).unwrap();
+        let (mut misses, mut offsets) = (Vec::new(), Vec::new());
+        for off in [0.05, 0.1] {
+            let start = best + Vector3::new(off, -off, 4.0 * off);
+            let mut factor = TrackFactor::default();
+            let lin = factor
+                .form(&s.cal, &poses, &obs, &start, &cols, sigma, &geo)
+                .unwrap();
+            misses.push((start + lin.point_step - best).norm());
+            offsets.push((start - best).norm());
+        }
+        // 21 and 42 cm off (mostly in depth, the weak direction at 15–25 m): a small
+        // fraction of that after one step, and quadratically less for the nearer start
+        for (m, o) in misses.iter().zip(&offsets) {
+            assert!(*m < 0.15 * o, "{misses:?} from {offsets:?}");
+        }
+        assert!(misses[1] > 3.0 * misses[0], "{misses:?}");
+
+        let mut factor = TrackFactor::default();
+        factor
+            .form(&s.cal, &poses, &obs, &best, &cols, sigma, &geo)
+            .unwrap();
+        let mut gram = Gram::zeros();
+        factor.add_to(&mut gram);
+        let added = gram;
+        factor.add_to(&mut gram);
+        factor.subtract_from(&mut gram);
+        for j in 0..N + 1 {
+            for i in 0..=j {
+                let scale = (added[(i, i)] * added[(j, j)]).sqrt();
+                assert!(
+                    (gram[(i, j)] - added[(i, j)]).abs() <= 1e-12 * scale.max(1e-300),
+                    "({i}, {j})"
+                );
+            }
+        }
     }
 }
 

@@ -245,9 +245,10 @@ fn step(
     est.process(epoch, rows)
 }
 
-/// `cargo bench --bench epoch -- profile full|paper POINTS`: one seed-1 run and nothing
-/// else, for `valgrind --tool=callgrind --toggle-collect='epoch::step'` (the simulation
-/// is not counted); prints the epochs processed.
+/// `cargo bench --bench epoch -- profile full|paper POINTS`: ten runs over one seed-1
+/// dataset and nothing else, for `perf record -e cpu-clock --call-graph dwarf` (the
+/// estimator's samples dominate) or `valgrind --tool=callgrind
+/// --toggle-collect='epoch::step'`; prints the epochs processed.
 fn profile(args: &[String]) {
     let mode = if args.first().is_some_and(|m| m == "paper") {
         Mode::Paper
@@ -259,14 +260,17 @@ fn profile(args: &[String]) {
         points_per_epoch: points,
         ..SimOptions::paper(1)
     });
-    let mut est = Estimator::new(
-        nominal_calibration(&ds),
-        config(&ds, mode, &PriorSigmas::default()),
-    );
-    for e in &ds.epochs {
-        black_box(step(&mut est, e.index, ds.rows_of(e.index)));
+    // ten runs of the one dataset, so that the samples are the estimator's
+    for _ in 0..10 {
+        let mut est = Estimator::new(
+            nominal_calibration(&ds),
+            config(&ds, mode, &PriorSigmas::default()),
+        );
+        for e in &ds.epochs {
+            black_box(step(&mut est, e.index, ds.rows_of(e.index)));
+        }
     }
-    println!("{mode:?} {points}: {} epochs", ds.epochs.len());
+    println!("{mode:?} {points}: 10 × {} epochs", ds.epochs.len());
 }
 
 fn main() {

@@ -367,14 +367,25 @@ impl Filter {
         rpp: &SMatrix<f64, NP, NP>,
         held: &[bool; NP],
     ) -> Option<ParamCov> {
+        let s = self.consider_sensitivity(rpp, held)?;
+        Some(s * s.transpose())
+    }
+
+    /// How the estimate moves with step 1's whitened calibration error u (up to the
+    /// sign): column k is R_pp⁻¹ times consider column k, held parameters held.
+    fn consider_sensitivity(
+        &self,
+        rpp: &SMatrix<f64, NP, NP>,
+        held: &[bool; NP],
+    ) -> Option<SMatrix<f64, NP, NC>> {
         let zero = ParamVec::zeros();
-        let mut cov = ParamCov::zeros();
+        let mut s = SMatrix::<f64, NP, NC>::zeros();
         for k in 0..NC {
             let col: ParamVec = self.r.fixed_view::<NP, 1>(NE, PC + k).into_owned();
             let (d, _) = constrained_solve(rpp, &col, held, &zero, &self.prior_sigma)?;
-            cov += d * d.transpose();
+            s.set_column(k, &d);
         }
-        Some(cov)
+        Some(s)
     }
 
     /// The prior mean as a δ about the current estimate.
@@ -805,6 +816,17 @@ impl SystemEstimator {
         f.kron += pair.rot_c1.kronecker(&pair.nav1.rot_bn);
         f.used += 1;
         PushOutcome::Updated { chi2: chi2_first }
+    }
+
+    /// How the estimate moves with step 1's whitened calibration error (the consider
+    /// parameters, u ~ N(0, I), the same for every pair): one column per component of u.
+    /// Two of these, before and after a pair, give what that error moved the estimate by.
+    pub fn consider_sensitivity(&self) -> Option<SMatrix<f64, NP, NC>> {
+        let f = self.filter.as_ref()?;
+        let rpp = f.p_block().0;
+        let cov = marginal(&rpp)?;
+        let held = observed_flags(&cov, &f.prior_sigma, self.cfg.observed_ratio).map(|o| !o);
+        f.consider_sensitivity(&rpp, &held)
     }
 
     /// The current estimate (None while initialising).
