@@ -611,11 +611,12 @@ impl<C: CameraModel> Estimator<C> {
     /// refuses are taken out again.
     fn full_pass(&mut self, first: bool) -> EpochStats {
         let regate = first || gate_may_narrow(self.gate_scale);
+        let window = self.state.window();
         let mut nr = 0;
         for i in 0..self.tracks.finished().len() {
             // refused ones get a fresh start while the gate is still being found
             let restart = first || (regate && self.scratch.status[i].is_some());
-            if self.linearise_track(i, restart) {
+            if self.linearise_track(i, restart, &window) {
                 let m = self.tracks.finished()[i].obs().len();
                 let gate = self.gate(4 * m - 3);
                 let sc = &mut *self.scratch;
@@ -640,7 +641,7 @@ impl<C: CameraModel> Estimator<C> {
                 let m = self.tracks.finished()[i].obs().len();
                 let refused =
                     self.scratch.status[i].is_none() && self.scratch.chi2[i] > self.gate(4 * m - 3);
-                if refused && self.linearise_track(i, false) {
+                if refused && self.linearise_track(i, false, &window) {
                     let sc = &mut *self.scratch;
                     sc.factor.subtract_from(&mut sc.gram);
                     sc.merged -= 1;
@@ -652,8 +653,14 @@ impl<C: CameraModel> Estimator<C> {
 
     /// Linearise finished track `i` into the scratch factor at its point (from the
     /// midpoint of its rays when `restart`, else where it was), recording its χ² and
-    /// point step, or why it was refused. Whether it was linearised.
-    fn linearise_track(&mut self, i: usize, restart: bool) -> bool {
+    /// point step, or why it was refused. Whether it was linearised. `window`: the
+    /// state's [`State::window`].
+    fn linearise_track(
+        &mut self,
+        i: usize,
+        restart: bool,
+        (poses, fixed): &([Pose; WINDOW], [bool; WINDOW]),
+    ) -> bool {
         let t = &self.tracks.finished()[i];
         let m = t.obs().len();
         let sc = &mut *self.scratch;
@@ -661,7 +668,6 @@ impl<C: CameraModel> Estimator<C> {
             sc.status[i] = Some(Reject::Triangulation);
             return false;
         };
-        let (poses, fixed) = self.state.window();
         let poses = &poses[s0..s0 + m];
         if restart {
             match midpoint(&self.state.cal, poses, t.obs(), &self.cfg.geometry) {

@@ -115,8 +115,9 @@ pub fn solve_pose<C: CameraModel>(
             let (_, median, _) = norms[..used].select_nth_unstable_by(used / 2, f64::total_cmp);
             huber = (3.0 * *median).clamp(3.0 * sigma, huber);
         }
-        // 10⁻⁶ rad moves a pixel by under 10⁻³ px
-        if d.norm() < 1e-6 {
+        // 10⁻⁵ rad moves a pixel by under 0.01 px: far inside what the passes that
+        // start from this pose re-linearise (10⁻⁶ took one more iteration of five)
+        if d.norm() < 1e-5 {
             break;
         }
     }

@@ -451,7 +451,7 @@ impl EpochRows {
 
     /// Add the rows' Gram matrix blocks that involve the pose (columns from `pc`) to `g`:
     /// the diagonal block whole, not its upper triangle (a loop of fixed length
-    /// vectorises; see [`Gram`]), as in [`add_calib_gram`](Self::add_calib_gram).
+    /// vectorises; see [`Gram`]), as in [`TrackFactor::add_calib_gram`].
     #[inline(always)]
     fn add_pose_gram<const ADD: bool>(&self, g: &mut [f64], pc: usize) {
         let p = &self.pose;
@@ -482,30 +482,6 @@ impl EpochRows {
         let col = &mut g[N * NA + pc..][..POSE_DIM];
         for (a, t) in col.iter_mut().enumerate() {
             acc::<ADD>(t, p[0][a] * x + p[1][a] * y);
-        }
-    }
-
-    /// Add the rows' Gram matrix blocks within the calibration and right-hand side.
-    #[inline(always)]
-    fn add_calib_gram<const ADD: bool>(&self, g: &mut [f64]) {
-        let (l, q) = (&self.left, &self.right);
-        for c in 0..NI {
-            let col = &mut g[(LEFT + c) * NA + LEFT..][..NI];
-            for (a, t) in col.iter_mut().enumerate() {
-                acc::<ADD>(t, l[0][a] * l[0][c] + l[1][a] * l[1][c]);
-            }
-        }
-        let (x, y) = (self.e[0], self.e[1]);
-        let col = &mut g[N * NA + LEFT..][..NI];
-        for (a, t) in col.iter_mut().enumerate() {
-            acc::<ADD>(t, l[0][a] * x + l[1][a] * y);
-        }
-        acc::<ADD>(&mut g[N * NA + N], x * x + y * y);
-        for c in 0..RIGHT_COLS {
-            let col = &mut g[(RIGHT + c) * NA + RIGHT..][..RIGHT_COLS];
-            for (a, t) in col.iter_mut().enumerate() {
-                acc::<ADD>(t, q[0][a] * q[0][c] + q[1][a] * q[1][c]);
-            }
         }
     }
 }
@@ -661,6 +637,48 @@ impl TrackFactor {
         self.accumulate::<false>(gram);
     }
 
+    /// The views' Gram matrix blocks within the calibration and right-hand side, summed
+    /// over the track's epochs before they meet `g`: every epoch's rows touch the same
+    /// calibration columns, and one load and store of each entry per track is a
+    /// fraction of one per epoch.
+    #[inline(always)]
+    fn add_calib_gram<const ADD: bool>(&self, g: &mut [f64]) {
+        let rows = &self.rows[..];
+        for c in 0..NI {
+            let mut s = [0.0; NI];
+            for r in rows {
+                let l = &r.left;
+                for (a, x) in s.iter_mut().enumerate() {
+                    *x += l[0][a] * l[0][c] + l[1][a] * l[1][c];
+                }
+            }
+            let col = &mut g[(LEFT + c) * NA + LEFT..][..NI];
+            col.iter_mut().zip(s).for_each(|(t, x)| acc::<ADD>(t, x));
+        }
+        let (mut s, mut ee) = ([0.0; NI], 0.0);
+        for r in rows {
+            let (l, e) = (&r.left, &r.e);
+            for (a, x) in s.iter_mut().enumerate() {
+                *x += l[0][a] * e[0] + l[1][a] * e[1];
+            }
+            ee += e[0] * e[0] + e[1] * e[1];
+        }
+        let col = &mut g[N * NA + LEFT..][..NI];
+        col.iter_mut().zip(s).for_each(|(t, x)| acc::<ADD>(t, x));
+        acc::<ADD>(&mut g[N * NA + N], ee);
+        for c in 0..RIGHT_COLS {
+            let mut s = [0.0; RIGHT_COLS];
+            for r in rows {
+                let q = &r.right;
+                for (a, x) in s.iter_mut().enumerate() {
+                    *x += q[0][a] * q[0][c] + q[1][a] * q[1][c];
+                }
+            }
+            let col = &mut g[(RIGHT + c) * NA + RIGHT..][..RIGHT_COLS];
+            col.iter_mut().zip(s).for_each(|(t, x)| acc::<ADD>(t, x));
+        }
+    }
+
     #[inline(always)]
     fn accumulate<const ADD: bool>(&self, gram: &mut Gram) {
         let g = gram.as_mut_slice();
@@ -668,8 +686,8 @@ impl TrackFactor {
             if let Some(pc) = pc {
                 r.add_pose_gram::<ADD>(g, pc);
             }
-            r.add_calib_gram::<ADD>(g);
         }
+        self.add_calib_gram::<ADD>(g);
         // −W·Wᵀ over one triangle from the track's first column: W is zero in the columns
         // it does not touch (the datum, poses after its last), which leaves them as they
         // are, and one contiguous segment per column vectorises where runs would not
