@@ -5,7 +5,7 @@
 
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, NI};
-use crate::layout::{BASELINE, CALIB, LEFT, N, NA, POSE_DIM, RIGHT, ROT_RL, WINDOW};
+use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, N, NA, POSE_DIM, RIGHT, ROT_RL, WINDOW};
 use crate::pose::{Pose, View, left_view, right_view};
 use crate::so3::skew;
 use crate::srif::{Block, Gram, MAX_ROWS, dot};
@@ -567,7 +567,10 @@ impl TrackFactor {
         let mut a = Matrix3::<f64>::zeros();
         let mut ee = 0.0;
         let lo = self.runs[0].0;
-        self.w.iter_mut().for_each(|w| w[lo..].fill(0.0));
+        // the poses' columns of W are the epochs' own, the calibration's their sum (kept
+        // here until the end rather than stored into W epoch by epoch)
+        self.w.iter_mut().for_each(|w| w[lo..CALIB].fill(0.0));
+        let mut wc = [[0.0; CALIB_DIM + 1]; 3];
         for (r, pc) in self.rows.iter().zip(self.pose_cols) {
             for h in &r.hp {
                 for p in 0..3 {
@@ -576,23 +579,27 @@ impl TrackFactor {
                     }
                 }
             }
-            for (t, wt) in self.w.iter_mut().enumerate() {
-                let hp = |k: usize| r.hp[k][t];
+            for (t, w) in wc.iter_mut().enumerate() {
+                let h = [r.hp[0][t], r.hp[1][t], r.hp[2][t], r.hp[3][t]];
                 if let Some(pc) = pc {
-                    for (c, x) in wt[pc..pc + POSE_DIM].iter_mut().enumerate() {
-                        *x = (0..4).map(|k| r.pose[k][c] * hp(k)).sum::<f64>();
+                    let p = &r.pose;
+                    for (c, x) in self.w[t][pc..pc + POSE_DIM].iter_mut().enumerate() {
+                        *x = p[0][c] * h[0] + p[1][c] * h[1] + p[2][c] * h[2] + p[3][c] * h[3];
                     }
                 }
-                for (c, x) in wt[LEFT..LEFT + NI].iter_mut().enumerate() {
-                    *x += r.left[0][c] * hp(0) + r.left[1][c] * hp(1);
+                for (c, x) in w[..NI].iter_mut().enumerate() {
+                    *x += r.left[0][c] * h[0] + r.left[1][c] * h[1];
                 }
-                for (c, x) in wt[RIGHT..NA].iter_mut().enumerate() {
-                    *x += r.right[0][c] * hp(2) + r.right[1][c] * hp(3);
+                for (c, x) in w[NI..].iter_mut().enumerate() {
+                    *x += r.right[0][c] * h[2] + r.right[1][c] * h[3];
                 }
-                wt[N] += r.e[0] * hp(0) + r.e[1] * hp(1);
+                w[CALIB_DIM] += r.e[0] * h[0] + r.e[1] * h[1];
             }
             ee += r.e[0] * r.e[0] + r.e[1] * r.e[1];
             ee += r.right[0][N - RIGHT].powi(2) + r.right[1][N - RIGHT].powi(2);
+        }
+        for (w, c) in self.w.iter_mut().zip(&wc) {
+            w[CALIB..].copy_from_slice(c);
         }
         let l = cholesky3(&a).ok_or(Reject::Triangulation)?;
         // poorly determined point: its largest 1σ against its range (the trace bounds
