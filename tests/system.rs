@@ -195,8 +195,12 @@ fn run_pairs(
 fn print_run(label: &str, r: &Run) {
     let e = &r.est;
     println!(
-        "{label}: used {} rejected {} low_excitation {} observed {:?}",
-        e.epochs_used, e.epochs_rejected, e.low_excitation, e.observed
+        "{label}: used {} rejected {} low_excitation {} observed {:?} pair χ²/dof {:.3}",
+        e.epochs_used,
+        e.epochs_rejected,
+        e.low_excitation,
+        e.observed,
+        e.pair_chi2_mean / 6.0
     );
     for i in 0..7 {
         let (unit, f) = unit(i);
@@ -535,6 +539,9 @@ fn check_white(r: &Run) {
         );
     }
     assert!(r.err[6].abs() <= 500e-6, "{}", r.err[6]);
+    // the pairs' innovations fit the noise model (600 pairs: the mean's 1σ is 0.024)
+    let chi2 = r.est.pair_chi2_mean / 6.0;
+    assert!((chi2 - 1.0).abs() < 0.1, "pair χ²/dof {chi2}");
 }
 
 #[test]

@@ -11,8 +11,9 @@
 //! raised is a false alarm. `trace seed stereo|principal|boresight [at] [epochs]`: one
 //! bump run epoch by epoch; `fresh [seeds] [epochs]`: the errors without a bump, the
 //! convergence a re-opening competes with. `step2 [seeds] [epochs] [points]`: step 2's
-//! errors and |error|/σ through the whole chain, and its scale against step 1's own
-//! trajectory (MODEL=white: step 2 assumes white GPS/INS errors; GNSS=white: they are;
+//! errors and |error|/σ through the whole chain, its scale against step 1's own
+//! trajectory, and its pairs' mean χ² per degree of freedom (≈ 1 when step 1's pose
+//! covariances fit) (MODEL=white: step 2 assumes white GPS/INS errors; GNSS=white: they are;
 //! NOISE=px: pixel noise; INIT=truth: step 1 starts at the truth; STEP1=1: step 1's
 //! focal-length error along the way). `scale [seeds]
 //! [epochs] [points]`: step 1's trajectory scale against the truth and its 1σ from step
@@ -394,10 +395,10 @@ fn fresh(seeds: u64, epochs: usize) {
 fn step2(seeds: u64, epochs: usize, points: usize) {
     use srecal::system::PARAM_NAMES;
     println!(
-        "| seed | {} | scale vs step 1's trajectory |",
+        "| seed | {} | scale vs step 1's trajectory | pair χ² / 6 |",
         PARAM_NAMES.join(" | ")
     );
-    println!("|---|{}", "---|".repeat(PARAM_NAMES.len() + 1));
+    println!("|---|{}", "---|".repeat(PARAM_NAMES.len() + 2));
     let mut max_z = [0.0f64; 7];
     for seed in 1..=seeds {
         let (ds, truth) = simulate_with_truth(&options(seed, epochs, points, None));
@@ -452,13 +453,14 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
             .collect();
         let metric = (c.scale / t.scale) * (num / den) - 1.0;
         println!(
-            "| {seed} | {} | {:+.0} ppm |",
+            "| {seed} | {} | {:+.0} ppm | {:.2} |",
             cells.join(" | "),
-            metric * 1e6
+            metric * 1e6,
+            e.pair_chi2_mean / 6.0
         );
     }
     let z: Vec<String> = max_z.iter().map(|z| format!("{z:.2}")).collect();
-    println!("| max abs z | {} | |", z.join(" | "));
+    println!("| max abs z | {} | | |", z.join(" | "));
 }
 
 /// Step 1's focal-length errors at epoch `k` against the truth, in px and in its σ.

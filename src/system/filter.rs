@@ -238,6 +238,10 @@ pub struct SystemEstimate {
     pub low_excitation: bool,
     pub epochs_used: usize,
     pub epochs_rejected: usize,
+    /// Mean first-pass χ² (6 dof) of the pairs used since the start or a resume: ≈ 6
+    /// when step 1's pose covariances and the GPS/INS error model fit the data (NaN
+    /// before the first).
+    pub pair_chi2_mean: f64,
 }
 
 impl SystemEstimate {
@@ -294,6 +298,10 @@ struct Filter {
     kron: SMatrix<f64, 9, 9>,
     used: usize,
     rejected: usize,
+    /// Σ of the used pairs' first-pass χ² and their number since the start or resume
+    /// (a diagnostic: not persisted).
+    chi2_sum: f64,
+    chi2_pairs: usize,
 }
 
 pub struct SystemEstimator {
@@ -719,6 +727,8 @@ impl SystemEstimator {
             kron: SMatrix::zeros(),
             used: 0,
             rejected: 0,
+            chi2_sum: 0.0,
+            chi2_pairs: 0,
         };
         let d = f.prior_delta();
         for i in 0..NP {
@@ -815,6 +825,8 @@ impl SystemEstimator {
         f.carried = Some((pair.t1, s1));
         f.kron += pair.rot_c1.kronecker(&pair.nav1.rot_bn);
         f.used += 1;
+        f.chi2_sum += chi2_first;
+        f.chi2_pairs += 1;
         PushOutcome::Updated { chi2: chi2_first }
     }
 
@@ -858,6 +870,7 @@ impl SystemEstimator {
             low_excitation: observed.iter().any(|o| !o),
             epochs_used: f.used,
             epochs_rejected: f.rejected,
+            pair_chi2_mean: f.chi2_sum / f.chi2_pairs as f64,
         })
     }
 
@@ -1191,6 +1204,8 @@ impl SystemEstimator {
             kron: SMatrix::from_column_slice(&f.kron),
             used: f.used,
             rejected: f.rejected,
+            chi2_sum: 0.0,
+            chi2_pairs: 0,
         });
         Ok(e)
     }
