@@ -432,7 +432,8 @@ impl Calibrator {
         let cov_post = param_covariance(s2);
         // step 1's calibration error moved the estimate by (S⁺ − S⁻)·u: in a turn, where
         // the pairs inform the bore-sight most, it pulls them all one way, which the test
-        // would otherwise read as a knock (seed 3 at 400 points: 1.03 × its threshold)
+        // would otherwise read as a knock (`tests/drift.rs`, seed 3 at 400 points, a
+        // 90° corner: 1.03 × its threshold without a bump; 0.75 with this)
         let shared = match (sens_before, s2.estimator.consider_sensitivity()) {
             (Some(a), Some(b)) => (b - a) * (b - a).transpose(),
             _ => SMatrix::zeros(),

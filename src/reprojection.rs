@@ -110,17 +110,6 @@ fn inverse_trace3(l: &[f64; 6]) -> f64 {
 /// stops.
 const TRIANGULATION_TOL: f64 = 1e-2;
 
-/// Triangulated point (n') and its reprojection χ² (whitened with `sigma` px).
-pub fn triangulate<C: CameraModel>(
-    cal: &StereoCalibration<C>,
-    poses: &[Pose],
-    obs: &[[f64; 4]],
-    sigma: f64,
-    geo: &Geometry,
-) -> Result<(Vector3<f64>, f64), Reject> {
-    triangulate_from(cal, poses, obs, sigma, geo, None)
-}
-
 /// The linear midpoint of a track's rays: the point nearest to all of them, the start of
 /// triangulation. Refused when no two rays are far enough apart to fix a point.
 pub fn midpoint<C: CameraModel>(
@@ -153,21 +142,16 @@ pub fn midpoint<C: CameraModel>(
     Ok(solve3(&cholesky3(&a).ok_or(Reject::Triangulation)?, &b))
 }
 
-/// [`triangulate`], starting Gauss–Newton from `start` when given (the point moved
-/// little since it was last triangulated: one or two iterations suffice, and the
-/// parallax test is not repeated), else from the [`midpoint`].
-pub fn triangulate_from<C: CameraModel>(
+/// Triangulated point (n') and its reprojection χ² (whitened with `sigma` px):
+/// Gauss–Newton on the pixel residuals from the [`midpoint`].
+pub fn triangulate<C: CameraModel>(
     cal: &StereoCalibration<C>,
     poses: &[Pose],
     obs: &[[f64; 4]],
     sigma: f64,
     geo: &Geometry,
-    start: Option<&Vector3<f64>>,
 ) -> Result<(Vector3<f64>, f64), Reject> {
-    let mut point = match start {
-        Some(p) => *p,
-        None => midpoint(cal, poses, obs, geo)?,
-    };
+    let mut point = midpoint(cal, poses, obs, geo)?;
     // each iteration below revisits every view: form them once
     let none = View {
         rot: Matrix3::zeros(),
