@@ -264,6 +264,23 @@ fn track_information_equals_projected_rows() {
     }
 }
 
+/// Each of [`points`] seen over the four epochs of `s`, with deterministic pseudo-noise of
+/// 0.5 px amplitude (`freq` varies it between tests).
+fn noisy_tracks(s: &State<RadialCamera>, freq: f64) -> Vec<Vec<[f64; 4]>> {
+    let mut k = 0.0;
+    points()
+        .iter()
+        .map(|p| {
+            (0..4)
+                .map(|j| {
+                    k += 1.0;
+                    observe(s, p, j).map(|x| x + 0.5 * (k * freq).sin())
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// What lets a later Gauss–Newton pass keep each track's point: after a step of the
 /// state, the factor's χ² at the point triangulated before the step is the
 /// re-triangulated χ² to within a small fraction of what the plain reprojection χ² at
@@ -279,14 +296,7 @@ fn factor_chi2_at_a_stale_point_is_the_retriangulated_one() {
         fixed: &fixed,
     };
     let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
-    let mut k = 0.0;
-    for p in points() {
-        let obs: Vec<[f64; 4]> = (0..4)
-            .map(|j| {
-                k += 1.0;
-                observe(&s, &p, j).map(|x| x + 0.5 * (k * 2.1f64).sin())
-            })
-            .collect();
+    for obs in noisy_tracks(&s, 2.1) {
         let (stale, _) = triangulate(&s.cal, &poses, &obs, sigma, &geo).unwrap();
         let (mut gaps, mut plain_gaps) = (Vec::new(), Vec::new());
         for h in [1e-3, 2e-3] {
@@ -334,14 +344,7 @@ fn the_point_step_reaches_the_optimum_and_subtraction_undoes_addition() {
         fixed: &fixed,
     };
     let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
-    let mut k = 0.0;
-    for p in points() {
-        let obs: Vec<[f64; 4]> = (0..4)
-            .map(|j| {
-                k += 1.0;
-                observe(&s, &p, j).map(|x| x + 0.5 * (k * 1.7f64).sin())
-            })
-            .collect();
+    for obs in noisy_tracks(&s, 1.7) {
         let (best, _) = triangulate(&s.cal, &poses, &obs, sigma, &geo).unwrap();
         let (mut misses, mut offsets) = (Vec::new(), Vec::new());
         for off in [0.05, 0.1] {
