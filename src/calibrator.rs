@@ -8,10 +8,11 @@ use crate::camera::NI;
 use crate::camera::RadialCamera;
 use crate::dataset::{GpsIns, Row};
 use crate::document::{Document, DriftDoc, HealthState};
-use crate::drift::{Group, GroupStat, JumpTest, ScoreTest};
+use crate::drift::{Group, GroupStat, JumpTest, MAX_WINDOW, ScoreTest};
 use crate::estimator::{Config, EpochReport, Estimator, Mode};
 use crate::geodesy::Tangent;
 use crate::health::{DriftNews, HealthLimits, HealthMachine, assess};
+use crate::isolation::Reopening;
 use crate::layout::{BASELINE, CALIB, CALIB_DIM, LEFT, RIGHT, WINDOW};
 use crate::report::{document, sigma_summary};
 use crate::so3;
@@ -64,6 +65,10 @@ pub struct DriftConfig {
     pub reopen_fraction: f64,
     /// With a group alarming, the others significant at this level are re-opened too.
     pub companion_alpha: f64,
+    /// Epochs after a re-opening at which the groups that did not move get their
+    /// information back ([`crate::isolation`]), and the level of that test.
+    pub isolate_after: u32,
+    pub isolation_alpha: f64,
 }
 
 impl Default for DriftConfig {
@@ -76,6 +81,8 @@ impl Default for DriftConfig {
             alpha: 1e-9,
             reopen_fraction: 0.25,
             companion_alpha: 1e-3,
+            isolate_after: 30,
+            isolation_alpha: 1e-3,
         }
     }
 }
@@ -145,6 +152,11 @@ pub struct Calibrator {
     step2_quiet_until: u32,
     /// The last epoch's per-group statistics (step 1's three, then step 2's).
     pub stats: [GroupStat; 4],
+    /// Step 1's calibration and marginal square-root information before each of the
+    /// last epochs (emptied by a re-opening), and its last re-opening, with the
+    /// calibration from before the epochs that alarmed, until isolated.
+    past: Deque<(StereoCalibration, SMatrix<f64, CALIB_DIM, CALIB_DIM>), { MAX_WINDOW + 1 }>,
+    reopening: Option<(Reopening<CALIB_DIM, 3>, StereoCalibration)>,
 }
 
 impl Calibrator {
@@ -188,6 +200,8 @@ impl Calibrator {
             drift_doc: None,
             step2_quiet_until: 0,
             stats: [GroupStat::default(); 4],
+            past: Deque::new(),
+            reopening: None,
         }
     }
 
@@ -253,10 +267,17 @@ impl Calibrator {
             self.est.calibration().clone(),
             self.est.calib_sqrt_information(),
         );
+        if self.past.is_full() {
+            self.past.pop_front();
+        }
+        let _ = self.past.push_back(before.clone());
         let mut rep = self.est.process(index, rows);
         let mut detected: heapless::Vec<&'static str, 4> = heapless::Vec::new();
         if finite(&self.est) && !rep.stats.diverged && index >= 2 {
             self.monitor_stereo(&before.0, &before.1, rows, &mut rep, &mut detected);
+        }
+        if detected.is_empty() {
+            self.isolate(index, rows);
         }
         let cov = self.est.calib_covariance();
         let finite = finite(&self.est);
@@ -338,10 +359,11 @@ impl Calibrator {
         };
         let prior_sigma = self.est.config().prior_sigma;
         let mut sigma = SVector::<f64, CALIB_DIM>::zeros();
+        let reopened: [bool; 3] = core::array::from_fn(|k| suspect(&stats[k]));
         for (_, g) in STEREO_GROUPS
             .iter()
             .enumerate()
-            .filter(|(k, _)| suspect(&stats[*k]))
+            .filter(|(k, _)| reopened[*k])
         {
             for i in g.first..g.first + g.len {
                 sigma[i] = self.drift_cfg.reopen_fraction * prior_sigma[i];
@@ -351,10 +373,71 @@ impl Calibrator {
             }
         }
         if !detected.is_empty() {
+            // what the groups knew before the window that alarmed: the epochs in it may
+            // already carry the change (a bump at epoch 300 alarms at 301; restored from
+            // the estimate after 300, the groups that did not move were pulled so far
+            // off that the next epoch alarmed again)
+            let epoch = rep.stats.epoch;
+            if let Some((re, _)) = self.reopening.as_mut() {
+                re.extend(epoch, reopened, &sigma);
+            } else {
+                let back = self.past.len().checked_sub(1 + self.drift_cfg.window);
+                self.reopening = back.and_then(|k| self.past.iter().nth(k)).map(|(cal, r)| {
+                    let re = Reopening::new(epoch, STEREO_GROUPS, reopened, *r, sigma);
+                    (re, cal.clone())
+                });
+            }
+            self.past.clear();
             self.est.reopen_after_drift(rows, &sigma, &mut rep.stats);
             self.drift.reset();
             self.step2_quiet_until = rep.stats.epoch + WINDOW as u32 + 2;
         }
+    }
+
+    /// `isolate_after` epochs after a re-opening: the groups the data now show did not
+    /// move get back what the re-opening took from them.
+    fn isolate(&mut self, epoch: u32, rows: &[Row]) {
+        let due = |(r, _): &(Reopening<CALIB_DIM, 3>, StereoCalibration)| {
+            epoch >= r.epoch + self.drift_cfg.isolate_after
+        };
+        let Some((reopening, before)) = self.reopening.take_if(|r| due(r)) else {
+            return;
+        };
+        let d = calib_difference(self.est.calibration(), &before).into();
+        let cov = self.est.calib_covariance();
+        let Some(v) = reopening.decide(&d, &cov, self.drift_cfg.isolation_alpha) else {
+            eprintln!(
+                "srecal: epoch {epoch}: the drift of epoch {} moved every group re-opened; \
+                 they re-converge on the new data alone",
+                reopening.epoch
+            );
+            return;
+        };
+        self.est.fuse_calibration(&before, &v.rows, rows);
+        let names = |moved: bool| -> Vec<&str> {
+            STEREO_GROUPS
+                .iter()
+                .zip(v.moved)
+                .zip(reopening.reopened())
+                .filter(|((_, m), r)| *r && *m == moved)
+                .map(|((g, _), _)| g.name)
+                .collect()
+        };
+        let moved = names(true);
+        eprintln!(
+            "srecal: epoch {epoch}: the drift of epoch {} moved {}; the {} get back what they \
+             knew before it (χ² {:.1} < {:.1}, {} dof)",
+            reopening.epoch,
+            if moved.is_empty() {
+                "nothing".to_string()
+            } else {
+                moved.join(", ")
+            },
+            names(false).join(", "),
+            v.chi2,
+            v.threshold,
+            v.dof
+        );
     }
 
     /// Hands step 2 the pose step 1 has finished with, and tests the mounting for drift.

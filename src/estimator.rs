@@ -17,7 +17,7 @@ use crate::reprojection::{Columns, Geometry, Reject, TrackFactor, midpoint};
 use crate::so3;
 use crate::sre::{LOCAL, Pixels, gauss_helmert_rows};
 use crate::srif::{Gram, Information, Srif, StateVec};
-use crate::state::{Slot, State};
+use crate::state::{Slot, State, calib_difference};
 use crate::tracks::{MAX_ROWS as MAX_EPOCH_ROWS, TrackCounts, Tracks};
 use nalgebra::{SMatrix, SVector, Vector3};
 
@@ -295,6 +295,40 @@ impl<C: CameraModel> Estimator<C> {
         self.tracks.restart();
         if self.cfg.mode == Mode::Full {
             stats.pose_solved |= self.reinit_newest(&rows[..rows.len().min(MAX_EPOCH_ROWS)]);
+        }
+    }
+
+    /// Fuses a measurement of the calibration, rows·(c ⊟ mean) ~ N(0, I) (internal
+    /// units, layout order; zero rows add nothing), and moves the estimate to the new
+    /// minimum: what a drift's re-opening took from groups that did not move, given
+    /// back ([`crate::isolation`]). `epoch_rows` are the rows the last
+    /// [`process`](Self::process) was given: full mode re-solves the newest pose with
+    /// them, which nothing ties to the calibration yet (left where it was, the next
+    /// epoch's tracks met it off by the move, and a third of them were gated out).
+    pub fn fuse_calibration(
+        &mut self,
+        mean: &StereoCalibration<C>,
+        rows: &SMatrix<f64, CALIB_DIM, CALIB_DIM>,
+        epoch_rows: &[Row],
+    ) {
+        let d = SVector::<f64, CALIB_DIM>::from(calib_difference(&self.state.cal, mean));
+        let mut block = SMatrix::<f64, CALIB_DIM, NA>::zeros();
+        block
+            .fixed_view_mut::<CALIB_DIM, CALIB_DIM>(0, CALIB)
+            .copy_from(rows);
+        block.set_column(N, &(-(rows * d)));
+        if !block.iter().all(|x| x.is_finite()) {
+            return;
+        }
+        self.srif.merge(&mut block, CALIB_DIM, CALIB);
+        let delta = self.srif.solve();
+        if delta.iter().all(|x| x.is_finite()) {
+            self.pre_state.clone_from(&self.state);
+            self.state.retract(&delta);
+            self.srif.shift(&delta);
+            if self.cfg.mode == Mode::Full {
+                self.reinit_newest(&epoch_rows[..epoch_rows.len().min(MAX_EPOCH_ROWS)]);
+            }
         }
     }
 

@@ -19,6 +19,7 @@ pub mod geodesy;
 pub mod gnss;
 pub mod health;
 pub mod imaging;
+pub mod isolation;
 pub mod layout;
 pub mod metrics;
 pub mod motion;

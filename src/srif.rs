@@ -269,8 +269,8 @@ impl Srif {
 
 /// Process noise on the states `first..first + sigma.len()` of a square-root information
 /// factor [R | Z] (n × C: Z the right-hand side and any columns that follow it along,
-/// such as consider parameters' columns): x ← x + w with w ~ N(0, diag(σ²)), which re-opens their
-/// uncertainty. The square-root time update: stack the noise prior and the factor in the
+/// such as consider parameters' columns, or none): x ← x + w with w ~ N(0, diag(σ²)),
+/// which re-opens their uncertainty. The square-root time update: stack the noise prior and the factor in the
 /// variables (w, x_new) — R·x_old = z with x_old = x_new − E·w —, triangularise, and drop
 /// w's rows (marginalise it). Allocates: it runs when a drift has been detected, never
 /// per epoch.
@@ -280,7 +280,7 @@ pub fn add_noise<const R: usize, const C: usize>(
     sigma: &[f64],
 ) {
     let (n, q) = (R, sigma.len());
-    assert!(C > n && first + q <= n);
+    assert!(C >= n && first + q <= n);
     let mut m = nalgebra::DMatrix::<f64>::zeros(q + n, q + C);
     for (k, s) in sigma.iter().enumerate() {
         m[(k, k)] = 1.0 / s;

@@ -132,7 +132,8 @@ fn a_principal_point_shift_is_flagged_as_intrinsics() {
 /// A 1 px shift of the right cx is seen first by the stereo group (a rotation about y
 /// moves the right image alike); the right intrinsics, significant too, must be re-opened
 /// with it, or the rotation absorbs the shift and cx stays wrong (seed 2: 0.57 px after
-/// 100 epochs when only the groups past the alarm threshold were re-opened).
+/// 100 epochs when only the groups past the alarm threshold were re-opened). Once the
+/// data tell them apart, the groups that did not move get their information back.
 #[test]
 fn a_principal_point_shift_reopens_every_suspect_group() {
     let at = 150;
@@ -159,6 +160,20 @@ fn a_principal_point_shift_reopens_every_suspect_group() {
         end.right.cx,
         end.right.sigma.cx
     );
+    // 30 epochs on, the data tell the right intrinsics from the groups that only moved
+    // with them, and those get back what they knew (`srecal::isolation`)
+    // (measured: left cx and stereo rotation σ 0.94× their pre-bump values; without it
+    // twice as large; right cx σ 0.070 → 0.037 px at the hand-back)
+    let (pre, iso) = (&docs[k - 1], &docs[k + 30]);
+    let rot = |d: &Document| d.stereo.sigma.rotvec_deg[1];
+    assert!(
+        iso.left.sigma.cx < 1.1 * pre.left.sigma.cx,
+        "left cx σ {}",
+        iso.left.sigma.cx
+    );
+    assert!(rot(iso) < 1.1 * rot(pre), "stereo rotation σ {}", rot(iso));
+    let handed = iso.right.sigma.cx / docs[k + 29].right.sigma.cx;
+    assert!(handed < 0.7, "right cx σ × {handed} at the hand-back");
 }
 
 /// Step 1's re-convergence after a stereo bump shows in the poses it finishes with for a
