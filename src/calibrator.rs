@@ -373,10 +373,9 @@ impl Calibrator {
             }
         }
         if !detected.is_empty() {
-            // what the groups knew before the window that alarmed: the epochs in it may
-            // already carry the change (a bump at epoch 300 alarms at 301; restored from
-            // the estimate after 300, the groups that did not move were pulled so far
-            // off that the next epoch alarmed again)
+            // what the groups knew one epoch before the window that alarmed: the epochs
+            // in it may already carry the change (a bump at epoch 300 alarms at 301, and
+            // epoch 300's update already had bumped views in its tracks)
             let epoch = rep.stats.epoch;
             if let Some((re, _)) = self.reopening.as_mut() {
                 re.extend(epoch, reopened, &sigma);
@@ -390,7 +389,7 @@ impl Calibrator {
             self.past.clear();
             self.est.reopen_after_drift(rows, &sigma, &mut rep.stats);
             self.drift.reset();
-            self.step2_quiet_until = rep.stats.epoch + WINDOW as u32 + 2;
+            self.step2_quiet_until = rep.stats.epoch.saturating_add(WINDOW as u32 + 2);
         }
     }
 
@@ -398,7 +397,7 @@ impl Calibrator {
     /// move get back what the re-opening took from them.
     fn isolate(&mut self, epoch: u32, rows: &[Row]) {
         let due = |(r, _): &(Reopening<CALIB_DIM, 3>, StereoCalibration)| {
-            epoch >= r.epoch + self.drift_cfg.isolate_after
+            epoch >= r.epoch.saturating_add(self.drift_cfg.isolate_after)
         };
         let Some((reopening, before)) = self.reopening.take_if(|r| due(r)) else {
             return;
@@ -407,8 +406,8 @@ impl Calibrator {
         let cov = self.est.calib_covariance();
         let Some(v) = reopening.decide(&d, &cov, self.drift_cfg.isolation_alpha) else {
             eprintln!(
-                "srecal: epoch {epoch}: the drift of epoch {} moved every group re-opened; \
-                 they re-converge on the new data alone",
+                "srecal: epoch {epoch}: the drift of epoch {}: no smaller set of groups \
+                 explains it; all re-opened groups re-converge on the new data alone",
                 reopening.epoch
             );
             return;

@@ -266,7 +266,8 @@ impl<C: CameraModel> Estimator<C> {
         e
     }
 
-    /// Undoes the last epoch's update and re-opens the calibration parameters by process
+    /// Undoes the last epoch's update (after a [`fuse_calibration`](Self::fuse_calibration),
+    /// returns to the fused estimate) and re-opens the calibration parameters by process
     /// noise of 1σ `sigma` (internal units, layout order; 0 leaves a parameter as it is):
     /// when that update revealed a drift, its pull must not stay on the parameters that
     /// did not move. Its measurements are not used again, and the live tracks restart at
@@ -323,6 +324,7 @@ impl<C: CameraModel> Estimator<C> {
         self.srif.merge(&mut block, CALIB_DIM, CALIB);
         let delta = self.srif.solve();
         if delta.iter().all(|x| x.is_finite()) {
+            // reinit_newest keeps the newest pose's motion from the previous one as it was
             self.pre_state.clone_from(&self.state);
             self.state.retract(&delta);
             self.srif.shift(&delta);
@@ -330,6 +332,9 @@ impl<C: CameraModel> Estimator<C> {
                 self.reinit_newest(&epoch_rows[..epoch_rows.len().min(MAX_EPOCH_ROWS)]);
             }
         }
+        // what a later undo returns to: the fused estimate (a consistent pair)
+        self.pre_srif.copy_from(&self.srif);
+        self.pre_state.clone_from(&self.state);
     }
 
     /// Process epoch `epoch` with its 4-view rows (each referencing epoch − 1).

@@ -9,16 +9,24 @@
 //! re-convergence with it (a 1 px right cx shift at epoch 300, left intrinsics
 //! re-opened with it: the right cx 1.8× less accurate 100 epochs on than before).
 //!
-//! [`Reopening`] keeps the calibration's marginal square-root information from just
-//! before the re-opening and the process noise it added. Some epochs later each
-//! hypothesis "only the groups G moved" (G a subset of the re-opened ones) is tested:
-//! what the re-opening of the others took away, fused back as a measurement of the
-//! calibration at its value before, must agree with the estimate now (the innovation's
-//! χ² below the 1 − α quantile). Of the hypotheses kept the one that moves the fewest
-//! parameters wins (then the smaller χ² over its quantile), and its information is what
-//! the caller fuses. In a linear Gaussian model that ends exactly where re-opening only
-//! G would have; here the poses the re-opening shared with the calibration are left
-//! out (they have left the window by then).
+//! [`Reopening`] keeps the calibration and its marginal square-root information from
+//! before the epochs that alarmed (they may already carry the change), and the process
+//! noise the re-opening added. Some epochs later each hypothesis "only the groups G
+//! moved" (G a proper subset of the re-opened ones) is tested: what re-opening the others
+//! took away, fused back as a measurement of the calibration at its value before, must
+//! agree with the estimate now (the innovation's χ² below the 1 − α quantile). Of the
+//! hypotheses kept the one that moves the fewest parameters wins (then the smaller χ² over
+//! its quantile: the fewest moved is the physically likely one, and the wrong ones are
+//! rejected by factors of 10–100 in the drift runs), and its information is what the
+//! caller fuses. In a linear Gaussian model, re-opened from that same information, this
+//! ends exactly where re-opening only G would have (`tests` below). Approximations here:
+//! the filter re-opened its factor a few epochs later than the information kept (those
+//! epochs' information about the groups given back is lost); the poses the re-opening
+//! shared with the calibration are left out (they have left the window by then); and
+//! the innovation's covariance I + L·P·Lᵀ treats the measurement as independent of the
+//! estimate now, which holds in the limit of re-opening noise large against what was
+//! known (the exact statistic is 1–18 % larger in the drift runs: the test leans, a
+//! little, towards "did not move").
 //!
 //! Pure, and it runs once per detection: it may allocate.
 
@@ -135,7 +143,8 @@ impl<const N: usize, const G: usize> Reopening<N, G> {
     ) -> Option<Verdict<N, G>> {
         let gain = self.information(&moved) - all;
         let gain = DMatrix::from_column_slice(N, N, gain.as_slice());
-        let eig = SymmetricEigen::new(0.5 * (&gain + gain.transpose()));
+        // bounded: nalgebra's unbounded iteration can loop for ever on some inputs
+        let eig = SymmetricEigen::try_new(0.5 * (&gain + gain.transpose()), f64::EPSILON, 1000)?;
         let max = eig.eigenvalues.max();
         if !(max > 0.0) {
             return None;
@@ -170,16 +179,10 @@ impl<const N: usize, const G: usize> Reopening<N, G> {
     /// re-opened.
     fn information(&self, open: &[bool; G]) -> SMatrix<f64, N, N> {
         let mut r = self.r_before;
-        for grp in self
-            .groups
-            .iter()
-            .zip(open)
-            .filter(|(_, o)| **o)
-            .map(|(g, _)| g)
-        {
-            let s = &self.sigma.as_slice()[grp.first..grp.first + grp.len];
-            if s.iter().all(|&x| x > 0.0) {
-                add_noise(&mut r, grp.first, s);
+        for (g, _) in self.groups.iter().zip(open).filter(|(_, o)| **o) {
+            // one parameter at a time: independent noise, and a zero σ adds none
+            for i in (g.first..g.first + g.len).filter(|&i| self.sigma[i] > 0.0) {
+                add_noise(&mut r, i, &[self.sigma[i]]);
             }
         }
         r.transpose() * r
@@ -222,8 +225,7 @@ mod tests {
     /// independent of the square-root arithmetic under test).
     fn reopened(info: &M5, open: [bool; 3]) -> M5 {
         let mut p = info.try_inverse().unwrap();
-        for (g, grp) in GROUPS.iter().enumerate().filter(|(g, _)| open[*g]) {
-            let _ = g;
+        for (grp, _) in GROUPS.iter().zip(open).filter(|(_, o)| *o) {
             for i in grp.first..grp.first + grp.len {
                 p[(i, i)] += SIGMA * SIGMA;
             }

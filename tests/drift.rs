@@ -174,6 +174,19 @@ fn a_principal_point_shift_reopens_every_suspect_group() {
     assert!(rot(iso) < 1.1 * rot(pre), "stereo rotation σ {}", rot(iso));
     let handed = iso.right.sigma.cx / docs[k + 29].right.sigma.cx;
     assert!(handed < 0.7, "right cx σ × {handed} at the hand-back");
+    // what moved is not given back, and each camera ends where it now is
+    assert!(iso.right.sigma.cx > 1.1 * pre.right.sigma.cx);
+    let old = truth.stereo.left.to_params().cx;
+    let after = &docs[k + 31];
+    assert!((after.right.cx - new).abs() < 3.0 * after.right.sigma.cx);
+    assert!((after.left.cx - old).abs() < 3.0 * after.left.sigma.cx);
+    // and the hand-back raises no alarm of its own
+    assert!(
+        docs[k + 1..]
+            .iter()
+            .all(|d| d.health.state != HealthState::DriftSuspected),
+        "detected again"
+    );
 }
 
 /// Step 1's re-convergence after a stereo bump shows in the poses it finishes with for a
@@ -259,4 +272,22 @@ fn a_sharp_corner_is_not_a_knock() {
         "{:?}",
         first_with(&docs, "DRIFT_BORESIGHT")
     );
+}
+
+/// The hand-back after a stereo bump at epoch 300 (seed 1) raises no alarm of its own. It
+/// did while this was built, with the newest pose left where it stood before the
+/// hand-back: a third of the next epoch's tracks were gated out, and T = 200 for 6 dof.
+#[test]
+fn the_hand_back_after_a_bump_raises_no_alarm() {
+    let at = 300;
+    let bump = Bump {
+        epoch: at,
+        rotvec_deg: [0.0, 0.1, 0.0],
+        ..Bump::default()
+    };
+    let (docs, _) = run(1, 420, 850, Some(bump));
+    let suspected: Vec<usize> = (0..docs.len())
+        .filter(|&k| docs[k].health.state == HealthState::DriftSuspected)
+        .collect();
+    assert_eq!(suspected, [at as usize + 1]);
 }

@@ -271,3 +271,58 @@ fn long_tracks_split_at_the_window() {
         );
     }
 }
+
+/// A measurement of the calibration fused into the filter (what a drift isolation gives
+/// back) is the dense update of the calibration's marginal: covariance (P⁻¹ + W)⁻¹ and a
+/// step (P⁻¹ + W)⁻¹·W·(m ⊟ c) — with the window's poses correlated with it, and the
+/// newest pose re-solved afterwards.
+#[test]
+fn a_fused_calibration_measurement_is_the_dense_update() {
+    use nalgebra::{SMatrix, SVector};
+    let (ds, truth) = simulate_with_truth(&small(3));
+    let mut est = srecal::estimator::Estimator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+    );
+    let last = ds.epochs[11].index;
+    for e in &ds.epochs[..12] {
+        est.process(e.index, ds.rows_of(e.index));
+    }
+    let (c0, p) = (est.calibration().clone(), est.calib_covariance());
+    // the truth, measured in every third parameter to its current 1σ
+    let w_sqrt = SMatrix::<f64, CALIB_DIM, CALIB_DIM>::from_diagonal(&SVector::from_fn(|i, _| {
+        if i % 3 == 0 {
+            1.0 / p[(i, i)].sqrt()
+        } else {
+            0.0
+        }
+    }));
+    est.fuse_calibration(&truth.stereo, &w_sqrt, ds.rows_of(last));
+    let w = w_sqrt.transpose() * w_sqrt;
+    let p_new = (p.try_inverse().unwrap() + w).try_inverse().unwrap();
+    let d = SVector::<f64, CALIB_DIM>::from_vec(calib_diff(&truth.stereo, &c0));
+    let want = p_new * w * d;
+    let got = SVector::<f64, CALIB_DIM>::from_vec(calib_diff(est.calibration(), &c0));
+    let cov = est.calib_covariance();
+    for i in 0..CALIB_DIM {
+        let s = p_new[(i, i)].sqrt();
+        assert!(
+            (got[i] - want[i]).abs() < 1e-3 * s,
+            "{}: {} vs {}",
+            CALIB_NAMES[i],
+            got[i],
+            want[i]
+        );
+        assert!(
+            (cov[(i, i)].sqrt() / s - 1.0).abs() < 1e-6,
+            "{} σ",
+            CALIB_NAMES[i]
+        );
+    }
+    // every third parameter pulled most of the way to the truth
+    assert!(
+        (0..CALIB_DIM)
+            .step_by(3)
+            .all(|i| (got[i] - d[i]).abs() < 0.75 * d[i].abs() + 1e-12)
+    );
+}
