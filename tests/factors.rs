@@ -18,6 +18,22 @@ const NOM: Nominal = Nominal {
     cy0: 239.5,
 };
 
+/// The 4-epoch scene most tests here use: its state and poses.
+fn scene() -> (State<RadialCamera>, Vec<Pose>) {
+    let s = state(4);
+    let poses = s.slots.iter().map(|x| x.pose).collect();
+    (s, poses)
+}
+
+/// Its columns: the first pose is the datum.
+fn cols4() -> Columns<'static> {
+    const FIXED: [bool; 4] = [true, false, false, false];
+    Columns {
+        pose0: pose(0),
+        fixed: &FIXED,
+    }
+}
+
 fn state(n: usize) -> State<RadialCamera> {
     let mut s = State::new(paper_truth(NOM));
     for k in 0..n {
@@ -154,14 +170,9 @@ fn sre_is_zero_at_truth_and_jacobians_match() {
 
 #[test]
 fn reprojection_is_zero_at_truth_and_jacobians_match() {
-    let s = state(4);
+    let (s, poses) = scene();
     let geo = Geometry::default();
-    let fixed = [true, false, false, false];
-    let cols = Columns {
-        pose0: pose(0),
-        fixed: &fixed,
-    };
-    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    let cols = cols4();
     for p in points() {
         let obs: Vec<[f64; 4]> = (0..4).map(|k| observe(&s, &p, k)).collect();
         let (pt, chi2) = triangulate(&s.cal, &poses, &obs, 0.5, &geo).unwrap();
@@ -287,15 +298,10 @@ fn noisy_tracks(s: &State<RadialCamera>, freq: f64) -> Vec<Vec<[f64; 4]>> {
 /// that stale point is off by.
 #[test]
 fn factor_chi2_at_a_stale_point_is_the_retriangulated_one() {
-    let s = state(4);
+    let (s, poses) = scene();
     let geo = Geometry::default();
     let sigma = 0.5;
-    let fixed = [true, false, false, false];
-    let cols = Columns {
-        pose0: pose(0),
-        fixed: &fixed,
-    };
-    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    let cols = cols4();
     for obs in noisy_tracks(&s, 2.1) {
         let (stale, _) = triangulate(&s.cal, &poses, &obs, sigma, &geo).unwrap();
         let (mut gaps, mut plain_gaps) = (Vec::new(), Vec::new());
@@ -335,15 +341,10 @@ fn factor_chi2_at_a_stale_point_is_the_retriangulated_one() {
 /// triangulating). And taking a factor out of a Gram matrix undoes adding it.
 #[test]
 fn the_point_step_reaches_the_optimum_and_subtraction_undoes_addition() {
-    let s = state(4);
+    let (s, poses) = scene();
     let geo = Geometry::default();
     let sigma = 0.5;
-    let fixed = [true, false, false, false];
-    let cols = Columns {
-        pose0: pose(0),
-        fixed: &fixed,
-    };
-    let poses: Vec<Pose> = s.slots.iter().map(|x| x.pose).collect();
+    let cols = cols4();
     for obs in noisy_tracks(&s, 1.7) {
         let (best, _) = triangulate(&s.cal, &poses, &obs, sigma, &geo).unwrap();
         let (mut misses, mut offsets) = (Vec::new(), Vec::new());
