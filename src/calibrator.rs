@@ -274,7 +274,9 @@ impl Calibrator {
         let mut rep = self.est.process(index, rows);
         let mut detected: heapless::Vec<&'static str, 4> = heapless::Vec::new();
         if finite(&self.est) && !rep.stats.diverged && index >= 2 {
-            self.monitor_stereo(&before.0, &before.1, rows, &mut rep, &mut detected);
+            let (cal, r) = self.est.before_new_measurements();
+            let prior = (cal.clone(), *r);
+            self.monitor_stereo(&prior.0, &prior.1, rows, &mut rep, &mut detected);
         }
         if detected.is_empty() {
             self.isolate(index, rows);

@@ -3,8 +3,9 @@
 //! initialise it), chain rows into tracks, then Gauss–Newton passes that re-linearise
 //! the epoch's measurements from the stored pre-epoch factor, gate them, and merge
 //! them into the square-root factor; then the divergence guard, and (full mode) the
-//! newest pose re-initialised against the updated estimate. All buffers are allocated
-//! in `new`.
+//! newest pose re-initialised against the updated estimate and `freeze`: the tracks
+//! held for the next epoch's passes chosen, the others fixed into its base factor.
+//! All buffers are allocated in `new`.
 
 use crate::calib::StereoCalibration;
 use crate::camera::CameraModel;
@@ -56,6 +57,15 @@ pub struct Config {
     /// from images (≈ 180 rows an epoch, 90 of them used) the ray map got worse by
     /// 0.1–0.2 px on each of 5 seeds, one parameter ending at 3.1σ.
     pub pose_rows: usize,
+    /// Full mode: a finished track is held for the next epoch's passes, linearised again
+    /// there, while an epoch's passes then handle at most this many tracks. Linearised
+    /// once only, at poses fitted to the very noise of its own pixels, the tracks biased
+    /// the focal length by ≈ 1σ (250 points an epoch, 200 epochs: the filter against the
+    /// batch solution of the same data, 1.09σ → 0.30σ held); holding them costs a
+    /// second linearisation and a third when they are fixed. 320 holds them all up to
+    /// ≈ 450 points an epoch (≈ 150 tracks end an epoch) and almost none at 850, which
+    /// keeps that epoch's time; 0 holds none.
+    pub pass_tracks: usize,
 }
 
 impl Config {
@@ -72,6 +82,7 @@ impl Config {
             guard_sigmas: 3.0,
             max_step_sigmas: f64::INFINITY,
             pose_rows: 256,
+            pass_tracks: 320,
         }
     }
 }
@@ -155,6 +166,22 @@ struct Scratch {
     gate_nominal: [f64; MAX_DOF + 1],
     /// Measurements in `gram`.
     merged: usize,
+    /// Full mode: which finished tracks are held for the next epoch (chosen before the
+    /// passes).
+    hold: Box<[bool]>,
+    /// Full mode: the pass's tracks by [`Part`], summed into `gram` for the merge.
+    parts: [Gram; 3],
+}
+
+/// The tracks of a full-mode pass, by what happens to them after the epoch.
+#[derive(Clone, Copy)]
+enum Part {
+    /// Held from the last epoch: fixed into the base now.
+    Again = 0,
+    /// New, fixed into the base now.
+    Fixed = 1,
+    /// New, held for the next epoch's passes.
+    Held = 2,
 }
 
 /// The most degrees of freedom of one measurement: a track over the whole window.
@@ -162,6 +189,11 @@ const MAX_DOF: usize = 4 * WINDOW - 3;
 
 fn buffer<T: Clone>(v: T) -> Box<[T]> {
     vec![v; MAX_EPOCH_ROWS].into_boxed_slice()
+}
+
+/// Per track of a pass: the finished ones and as many held.
+fn track_buffer<T: Clone>(v: T) -> Box<[T]> {
+    vec![v; 2 * MAX_EPOCH_ROWS].into_boxed_slice()
 }
 
 pub struct Estimator<C: CameraModel> {
@@ -175,6 +207,15 @@ pub struct Estimator<C: CameraModel> {
     /// The prior mean (no pose slots), for the divergence guard.
     prior_mean: State<C>,
     tracks: Tracks,
+    /// Full mode: the factor of every measurement but the held tracks, centred at
+    /// `base_state`: where the next epoch's passes start.
+    base: Srif,
+    base_state: State<C>,
+    /// Where the last linearisation was made (the passes' Gram matrices belong there).
+    lin_state: State<C>,
+    /// The calibration and its marginal square-root information that the epoch's new
+    /// measurements updated: the last epoch's, with the held tracks linearised again.
+    before_new: (StereoCalibration<C>, SMatrix<f64, CALIB_DIM, CALIB_DIM>),
     scratch: Box<Scratch>,
     /// How much wider than nominal the gates are while the model is still far off.
     gate_scale: f64,
@@ -192,12 +233,12 @@ impl<C: CameraModel> Estimator<C> {
         let state = State::new(initial);
         let prior_mean = state.clone();
         let scratch = Box::new(Scratch {
-            point: buffer(Vector3::zeros()),
-            step: buffer(Vector3::zeros()),
-            chi2: buffer(0.0),
-            status: buffer(None),
+            point: track_buffer(Vector3::zeros()),
+            step: track_buffer(Vector3::zeros()),
+            chi2: track_buffer(0.0),
+            status: track_buffer(None),
             sre: buffer(SMatrix::zeros()),
-            ratio: buffer(0.0),
+            ratio: track_buffer(0.0),
             zhat: buffer([0.0; 8]),
             curvature: buffer(None),
             gram: Gram::zeros(),
@@ -207,9 +248,15 @@ impl<C: CameraModel> Estimator<C> {
             quartile: track_quartiles(),
             gate_nominal: core::array::from_fn(|dof| chi2::quantile(dof.max(1), cfg.gate_p)),
             merged: 0,
+            hold: buffer(false),
+            parts: [Gram::zeros(); 3],
         });
         Estimator {
             cfg,
+            base: srif.clone(),
+            base_state: state.clone(),
+            lin_state: state.clone(),
+            before_new: (state.cal.clone(), SMatrix::zeros()),
             pre_srif: srif.clone(),
             srif,
             pre_state: state.clone(),
@@ -250,6 +297,16 @@ impl<C: CameraModel> Estimator<C> {
             .into()
     }
 
+    /// The calibration and its marginal square-root information that the last epoch's
+    /// new measurements updated: the epoch before's, with the tracks held from it
+    /// linearised again (the same when none were held). A test of the epoch's
+    /// innovation compares with these: the re-linearisation's own pull is no innovation.
+    pub fn before_new_measurements(
+        &self,
+    ) -> (&StereoCalibration<C>, &SMatrix<f64, CALIB_DIM, CALIB_DIM>) {
+        (&self.before_new.0, &self.before_new.1)
+    }
+
     /// Starts from a saved calibration and its square-root information (as given by
     /// [`calib_sqrt_information`](Self::calib_sqrt_information)) instead of the prior.
     pub fn resume(
@@ -263,6 +320,7 @@ impl<C: CameraModel> Estimator<C> {
             .fixed_view_mut::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB)
             .copy_from(&r_cc.upper_triangle());
         e.pre_srif.copy_from(&e.srif);
+        e.base.copy_from(&e.srif);
         e
     }
 
@@ -297,6 +355,8 @@ impl<C: CameraModel> Estimator<C> {
         if self.cfg.mode == Mode::Full {
             stats.pose_solved |= self.reinit_newest(&rows[..rows.len().min(MAX_EPOCH_ROWS)]);
         }
+        self.base.copy_from(&self.srif);
+        self.base_state.clone_from(&self.state);
     }
 
     /// Fuses a measurement of the calibration, rows·(c ⊟ mean) ~ N(0, I) (internal
@@ -321,6 +381,8 @@ impl<C: CameraModel> Estimator<C> {
         if !block.iter().all(|x| x.is_finite()) {
             return;
         }
+        // the base is centred where `process` left the estimate: here
+        self.base.merge(&mut block.clone(), CALIB_DIM, CALIB);
         self.srif.merge(&mut block, CALIB_DIM, CALIB);
         let delta = self.srif.solve();
         if delta.iter().all(|x| x.is_finite()) {
@@ -374,8 +436,21 @@ impl<C: CameraModel> Estimator<C> {
                 true
             }
         };
+        self.before_new = (self.state.cal.clone(), self.calib_sqrt_information());
+        if self.cfg.mode == Mode::Full {
+            // the held tracks are linearised again: their rows leave the factor
+            let moved = self.state.minus(&self.base_state);
+            self.srif.copy_from(&self.base);
+            self.srif.shift(&moved);
+        }
         let finalised = self.open_epoch(epoch, rows, needed, &mut stats);
+        if self.cfg.mode == Mode::Full {
+            self.choose_held();
+        }
         self.update(&rows[..rows.len().min(MAX_EPOCH_ROWS)], &mut stats);
+        if self.cfg.mode == Mode::Full {
+            self.freeze(stats.diverged);
+        }
         let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
         EpochReport {
             stats,
@@ -487,6 +562,7 @@ impl<C: CameraModel> Estimator<C> {
         self.srif.shift(&self.state.minus(&self.pre_state));
         let prior_cost = self.srif.r.column(N).norm_squared();
         let first = stats.passes == 0;
+        self.lin_state.clone_from(&self.state);
         self.scratch.gram.fill(0.0);
         self.scratch.merged = 0;
         let mut s = match self.cfg.mode {
@@ -635,6 +711,80 @@ impl<C: CameraModel> Estimator<C> {
         solved
     }
 
+    /// Choose which of the new tracks are held for the next epoch's passes: those whose
+    /// poses all stay in the window (when it is full its oldest pose leaves next), while
+    /// the tracks of a pass stay within `pass_tracks`.
+    fn choose_held(&mut self) {
+        let nf = self.tracks.finished().len();
+        let room = self.cfg.pass_tracks.saturating_sub(nf);
+        let leaving = self.state.slots.len() == WINDOW;
+        let mut held = 0;
+        for (i, t) in self.tracks.finished().iter().enumerate() {
+            let s0 = self.state.slots_of(t.first_epoch, t.obs().len());
+            let hold = held < room && s0.is_some_and(|s| !(leaving && s == 0));
+            self.scratch.hold[i] = hold;
+            held += usize::from(hold);
+        }
+    }
+
+    fn part(&self, i: usize) -> Part {
+        if i >= self.tracks.finished().len() {
+            Part::Again
+        } else if self.scratch.hold[i] {
+            Part::Held
+        } else {
+            Part::Fixed
+        }
+    }
+
+    /// After the passes: the base factor of the next epoch (this epoch's with every
+    /// track of its passes but the held ones, from the last pass's Gram matrices), the
+    /// estimate before the new measurements (with the re-linearised held tracks only:
+    /// what a test of the epoch's innovation compares with), and the tracks held. After
+    /// a divergence nothing of the passes is in the factor, and nothing is held.
+    fn freeze(&mut self, diverged: bool) {
+        let nf = self.tracks.finished().len();
+        if diverged {
+            self.scratch.hold[..nf].fill(false);
+        }
+        let lin = self.lin_state.minus(&self.pre_state);
+        let again = self.tracks.in_pass() > nf;
+        if again && !diverged {
+            self.base.copy_from(&self.pre_srif);
+            self.base.shift(&lin);
+            let sc = &*self.scratch;
+            if self
+                .base
+                .merge_gram(&sc.info, &sc.parts[Part::Again as usize])
+            {
+                let mut mid = self.lin_state.clone();
+                mid.retract(&self.base.solve());
+                self.before_new = (
+                    mid.cal,
+                    self.base
+                        .r
+                        .fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB)
+                        .into(),
+                );
+            }
+        }
+        let held = self.scratch.hold[..nf].iter().any(|&h| h);
+        if held {
+            self.base.copy_from(&self.pre_srif);
+            self.base.shift(&lin);
+            let sc = &mut *self.scratch;
+            let [again, fixed, _] = &mut sc.parts;
+            *fixed += &*again;
+            self.base.merge_gram(&sc.info, fixed);
+            self.base.shift(&self.state.minus(&self.lin_state));
+        } else {
+            self.base.copy_from(&self.srif);
+        }
+        self.base_state.clone_from(&self.state);
+        let hold = &self.scratch.hold;
+        self.tracks.hold(|i| hold[i]);
+    }
+
     /// χ² threshold of a measurement with `dof` degrees of freedom.
     fn gate(&self, dof: usize) -> f64 {
         self.scratch.gate_nominal[dof] * self.gate_scale.max(1.0)
@@ -652,12 +802,16 @@ impl<C: CameraModel> Estimator<C> {
         let regate = first || gate_may_narrow(self.gate_scale);
         let window = self.state.window();
         let mut nr = 0;
-        for i in 0..self.tracks.finished().len() {
+        for g in &mut self.scratch.parts {
+            g.fill(0.0);
+        }
+        for i in 0..self.tracks.in_pass() {
             // refused ones get a fresh start while the gate is still being found
             let restart = first || (regate && self.scratch.status[i].is_some());
             if self.linearise_track(i, restart, &window) {
-                let m = self.tracks.finished()[i].obs().len();
+                let m = self.tracks.get(i).obs().len();
                 let gate = self.gate(4 * m - 3);
+                let part = self.part(i) as usize;
                 let sc = &mut *self.scratch;
                 if regate {
                     sc.ratio[nr] = sc.chi2[i] / sc.quartile[m];
@@ -665,7 +819,7 @@ impl<C: CameraModel> Estimator<C> {
                 } else if sc.chi2[i] > gate {
                     continue;
                 }
-                sc.factor.add_to(&mut sc.gram);
+                sc.factor.add_to(&mut sc.parts[part]);
                 sc.merged += 1;
             }
         }
@@ -676,17 +830,23 @@ impl<C: CameraModel> Estimator<C> {
                 &mut self.scratch.ratio[..nr],
                 first,
             );
-            for i in 0..self.tracks.finished().len() {
-                let m = self.tracks.finished()[i].obs().len();
+            for i in 0..self.tracks.in_pass() {
+                let m = self.tracks.get(i).obs().len();
                 let refused =
                     self.scratch.status[i].is_none() && self.scratch.chi2[i] > self.gate(4 * m - 3);
                 if refused && self.linearise_track(i, false, &window) {
+                    let part = self.part(i) as usize;
                     let sc = &mut *self.scratch;
-                    sc.factor.subtract_from(&mut sc.gram);
+                    sc.factor.subtract_from(&mut sc.parts[part]);
                     sc.merged -= 1;
                 }
             }
         }
+        let sc = &mut *self.scratch;
+        let [again, fixed, held] = &sc.parts;
+        sc.gram.copy_from(again);
+        sc.gram += fixed;
+        sc.gram += held;
         self.pass_stats()
     }
 
@@ -700,7 +860,7 @@ impl<C: CameraModel> Estimator<C> {
         restart: bool,
         (poses, fixed): &([Pose; WINDOW], [bool; WINDOW]),
     ) -> bool {
-        let t = &self.tracks.finished()[i];
+        let t = self.tracks.get(i);
         let m = t.obs().len();
         let sc = &mut *self.scratch;
         let Some(s0) = self.state.slots_of(t.first_epoch, m) else {
@@ -738,13 +898,15 @@ impl<C: CameraModel> Estimator<C> {
 
     /// The pass's statistics from each finished track's status and χ², once the gate is
     /// settled; and each point moved by its step, for the next pass.
+    /// The held tracks count in the cost only: the other figures describe the epoch's
+    /// own measurements (the held ones were counted in the epoch they ended).
     fn pass_stats(&mut self) -> EpochStats {
         let mut st = EpochStats::default();
-        for (i, t) in self.tracks.finished().iter().enumerate() {
-            let dof = 4 * t.obs().len() - 3;
+        let nf = self.tracks.finished().len();
+        for i in 0..self.tracks.in_pass() {
+            let dof = 4 * self.tracks.get(i).obs().len() - 3;
             let gate = self.gate(dof);
             let sc = &mut *self.scratch;
-            st.measurements += 1;
             let refused = match sc.status[i] {
                 Some(e) => Some(e),
                 None => {
@@ -752,6 +914,11 @@ impl<C: CameraModel> Estimator<C> {
                     (sc.chi2[i] > gate).then_some(Reject::Gate)
                 }
             };
+            if i >= nf {
+                st.cost += if refused.is_some() { gate } else { sc.chi2[i] };
+                continue;
+            }
+            st.measurements += 1;
             if let Some(e) = refused {
                 st.rejected[e as usize] += 1;
                 st.cost += gate;

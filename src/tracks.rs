@@ -2,7 +2,8 @@
 //! landmark share the pixels of their common epoch, so a track is a chain of rows whose
 //! previous pixels equal the last pixels of the track (and whose ids agree, if given).
 //! A track is handed to the estimator once, when it ends or reaches the window length,
-//! so that no pixel is ever used twice.
+//! so that no pixel is ever used twice; the estimator may hold it for one more epoch's
+//! passes, to linearise it again ([`Tracks::hold`]).
 
 use crate::dataset::Row;
 use crate::layout::WINDOW;
@@ -54,6 +55,7 @@ pub struct Tracks {
     alive: Buf<Track>,
     next: Buf<Track>,
     finished: Buf<Track>,
+    held: Buf<Track>,
     retired: Buf<Key>,
     retired_next: Buf<Key>,
     continued: Buf<bool>,
@@ -71,6 +73,7 @@ impl Default for Tracks {
             alive: Box::default(),
             next: Box::default(),
             finished: Box::default(),
+            held: Box::default(),
             retired: Box::default(),
             retired_next: Box::default(),
             continued: Box::default(),
@@ -88,11 +91,37 @@ impl Tracks {
         &self.finished
     }
 
+    /// The tracks of this epoch's passes: the [`finished`](Self::finished) ones, then
+    /// those held from the last epoch.
+    pub fn in_pass(&self) -> usize {
+        self.finished.len() + self.held.len()
+    }
+
+    /// Track `i` of [`in_pass`](Self::in_pass).
+    pub fn get(&self, i: usize) -> &Track {
+        match i.checked_sub(self.finished.len()) {
+            None => &self.finished[i],
+            Some(j) => &self.held[j],
+        }
+    }
+
+    /// The finished tracks that `keep` selects (by index) are held for the next
+    /// epoch's passes; the ones held until now are let go.
+    pub fn hold(&mut self, mut keep: impl FnMut(usize) -> bool) {
+        self.held.clear();
+        for (i, t) in self.finished.iter().enumerate() {
+            if keep(i) {
+                self.held.push(*t).ok();
+            }
+        }
+    }
+
     /// Forget every observation but the newest of each live track, and the tracks
-    /// waiting to be processed: after a change of the calibration, a track that spans
-    /// it would mix two cameras in one landmark.
+    /// waiting to be processed or held: after a change of the calibration, a track that
+    /// spans it would mix two cameras in one landmark.
     pub fn restart(&mut self) {
         self.finished.clear();
+        self.held.clear();
         for t in self.alive.iter_mut() {
             let last = t.len - 1;
             t.obs[0] = t.obs[last];
