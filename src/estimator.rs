@@ -57,15 +57,15 @@ pub struct Config {
     /// from images (≈ 180 rows an epoch, 90 of them used) the ray map got worse by
     /// 0.1–0.2 px on each of 5 seeds, one parameter ending at 3.1σ.
     pub pose_rows: usize,
-    /// Full mode: a finished track is held for the next epoch's passes, linearised again
-    /// there, while an epoch's passes then handle at most this many tracks. Linearised
-    /// once only, at poses fitted to the very noise of its own pixels, the tracks biased
-    /// the focal length by ≈ 1σ (250 points an epoch, 200 epochs: the filter against the
-    /// batch solution of the same data, 1.09σ → 0.30σ held); holding them costs a
-    /// second linearisation and a third when they are fixed. 320 holds them all up to
-    /// ≈ 450 points an epoch (≈ 150 tracks end an epoch) and almost none at 850, which
-    /// keeps that epoch's time; 0 holds none.
-    pub pass_tracks: usize,
+    /// Full mode: when at most this many tracks finish in an epoch, they are held for
+    /// the next epoch's passes and linearised again there, once the next epoch's tracks
+    /// have informed their poses. Linearised once only, at poses fitted to the noise of
+    /// their own pixels, they biased the focal length: the filter against the batch
+    /// solution of the same data, 250 points an epoch, 200 epochs, seeds 1–4: 1.09σ on
+    /// average, 0.30σ held. A held track costs a second linearisation: 160 holds up to
+    /// ≈ 450 points an epoch, where the bias matters most and the time least (at 850,
+    /// ≈ 310 tracks end an epoch, it would double the epoch's time); 0 holds none.
+    pub hold_up_to: usize,
 }
 
 impl Config {
@@ -82,7 +82,7 @@ impl Config {
             guard_sigmas: 3.0,
             max_step_sigmas: f64::INFINITY,
             pose_rows: 256,
-            pass_tracks: 320,
+            hold_up_to: 160,
         }
     }
 }
@@ -169,19 +169,28 @@ struct Scratch {
     /// Full mode: which finished tracks are held for the next epoch (chosen before the
     /// passes).
     hold: Box<[bool]>,
-    /// Full mode: the pass's tracks by [`Part`], summed into `gram` for the merge.
-    parts: [Gram; 3],
+    /// Full mode: the Gram matrices of the tracks held from the last epoch and of those
+    /// held now ([`Part`]; `gram` has the others, then their sum for the merge).
+    parts: [Gram; 2],
 }
 
 /// The tracks of a full-mode pass, by what happens to them after the epoch.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, PartialEq)]
 enum Part {
     /// Held from the last epoch: fixed into the base now.
     Again = 0,
-    /// New, fixed into the base now.
-    Fixed = 1,
     /// New, held for the next epoch's passes.
-    Held = 2,
+    Held = 1,
+    /// New, fixed into the base now.
+    Fixed = 2,
+}
+
+/// Where a track of `part` is summed: `gram`, or its own of `parts`.
+fn part_gram<'a>(gram: &'a mut Gram, parts: &'a mut [Gram; 2], part: Part) -> &'a mut Gram {
+    match part {
+        Part::Fixed => gram,
+        p => &mut parts[p as usize],
+    }
 }
 
 /// The most degrees of freedom of one measurement: a track over the whole window.
@@ -249,7 +258,7 @@ impl<C: CameraModel> Estimator<C> {
             gate_nominal: core::array::from_fn(|dof| chi2::quantile(dof.max(1), cfg.gate_p)),
             merged: 0,
             hold: buffer(false),
-            parts: [Gram::zeros(); 3],
+            parts: [Gram::zeros(); 2],
         });
         Estimator {
             cfg,
@@ -711,19 +720,16 @@ impl<C: CameraModel> Estimator<C> {
         solved
     }
 
-    /// Choose which of the new tracks are held for the next epoch's passes: those whose
-    /// poses all stay in the window (when it is full its oldest pose leaves next), while
-    /// the tracks of a pass stay within `pass_tracks`.
+    /// Choose which of the new tracks are held for the next epoch's passes: all whose
+    /// poses stay in the window (when it is full its oldest pose leaves next), when
+    /// there are at most `hold_up_to` new tracks.
     fn choose_held(&mut self) {
         let nf = self.tracks.finished().len();
-        let room = self.cfg.pass_tracks.saturating_sub(nf);
+        let hold = nf <= self.cfg.hold_up_to;
         let leaving = self.state.slots.len() == WINDOW;
-        let mut held = 0;
         for (i, t) in self.tracks.finished().iter().enumerate() {
             let s0 = self.state.slots_of(t.first_epoch, t.obs().len());
-            let hold = held < room && s0.is_some_and(|s| !(leaving && s == 0));
-            self.scratch.hold[i] = hold;
-            held += usize::from(hold);
+            self.scratch.hold[i] = hold && s0.is_some_and(|s| !(leaving && s == 0));
         }
     }
 
@@ -748,8 +754,7 @@ impl<C: CameraModel> Estimator<C> {
             self.scratch.hold[..nf].fill(false);
         }
         let lin = self.lin_state.minus(&self.pre_state);
-        let again = self.tracks.in_pass() > nf;
-        if again && !diverged {
+        if self.tracks.in_pass() > nf && !diverged {
             self.base.copy_from(&self.pre_srif);
             self.base.shift(&lin);
             let sc = &*self.scratch;
@@ -759,23 +764,16 @@ impl<C: CameraModel> Estimator<C> {
             {
                 let mut mid = self.lin_state.clone();
                 mid.retract(&self.base.solve());
-                self.before_new = (
-                    mid.cal,
-                    self.base
-                        .r
-                        .fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB)
-                        .into(),
-                );
+                let r = self.base.r.fixed_view::<CALIB_DIM, CALIB_DIM>(CALIB, CALIB);
+                self.before_new = (mid.cal, r.into());
             }
         }
-        let held = self.scratch.hold[..nf].iter().any(|&h| h);
-        if held {
+        if self.scratch.hold[..nf].contains(&true) {
             self.base.copy_from(&self.pre_srif);
             self.base.shift(&lin);
             let sc = &mut *self.scratch;
-            let [again, fixed, _] = &mut sc.parts;
-            *fixed += &*again;
-            self.base.merge_gram(&sc.info, fixed);
+            sc.gram -= &sc.parts[Part::Held as usize];
+            self.base.merge_gram(&sc.info, &sc.gram);
             self.base.shift(&self.state.minus(&self.lin_state));
         } else {
             self.base.copy_from(&self.srif);
@@ -802,8 +800,15 @@ impl<C: CameraModel> Estimator<C> {
         let regate = first || gate_may_narrow(self.gate_scale);
         let window = self.state.window();
         let mut nr = 0;
-        for g in &mut self.scratch.parts {
-            g.fill(0.0);
+        let nf = self.tracks.finished().len();
+        let parts = [
+            self.tracks.in_pass() > nf,
+            self.scratch.hold[..nf].contains(&true),
+        ];
+        for (g, used) in self.scratch.parts.iter_mut().zip(parts) {
+            if used {
+                g.fill(0.0);
+            }
         }
         for i in 0..self.tracks.in_pass() {
             // refused ones get a fresh start while the gate is still being found
@@ -811,7 +816,7 @@ impl<C: CameraModel> Estimator<C> {
             if self.linearise_track(i, restart, &window) {
                 let m = self.tracks.get(i).obs().len();
                 let gate = self.gate(4 * m - 3);
-                let part = self.part(i) as usize;
+                let part = self.part(i);
                 let sc = &mut *self.scratch;
                 if regate {
                     sc.ratio[nr] = sc.chi2[i] / sc.quartile[m];
@@ -819,7 +824,8 @@ impl<C: CameraModel> Estimator<C> {
                 } else if sc.chi2[i] > gate {
                     continue;
                 }
-                sc.factor.add_to(&mut sc.parts[part]);
+                sc.factor
+                    .add_to(part_gram(&mut sc.gram, &mut sc.parts, part));
                 sc.merged += 1;
             }
         }
@@ -835,18 +841,20 @@ impl<C: CameraModel> Estimator<C> {
                 let refused =
                     self.scratch.status[i].is_none() && self.scratch.chi2[i] > self.gate(4 * m - 3);
                 if refused && self.linearise_track(i, false, &window) {
-                    let part = self.part(i) as usize;
+                    let part = self.part(i);
                     let sc = &mut *self.scratch;
-                    sc.factor.subtract_from(&mut sc.parts[part]);
+                    sc.factor
+                        .subtract_from(part_gram(&mut sc.gram, &mut sc.parts, part));
                     sc.merged -= 1;
                 }
             }
         }
         let sc = &mut *self.scratch;
-        let [again, fixed, held] = &sc.parts;
-        sc.gram.copy_from(again);
-        sc.gram += fixed;
-        sc.gram += held;
+        for (g, used) in sc.parts.iter().zip(parts) {
+            if used {
+                sc.gram += g;
+            }
+        }
         self.pass_stats()
     }
 

@@ -3,6 +3,7 @@
 //! sigmas.
 
 use srecal::batch::{Batch, Hold, collect_tracks};
+use srecal::camera::NI;
 use srecal::estimator::Mode;
 use srecal::layout::{CALIB_DIM, CALIB_NAMES};
 use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
@@ -324,5 +325,57 @@ fn a_fused_calibration_measurement_is_the_dense_update() {
         (0..CALIB_DIM)
             .step_by(3)
             .all(|i| (got[i] - d[i]).abs() < 0.75 * d[i].abs() + 1e-12)
+    );
+}
+
+/// A track linearised once, at poses fitted to the noise of its own pixels, carries
+/// that fit into the calibration: the filter's focal lengths ended 1.2–1.4σ above the
+/// batch solution of the same data (185 points an epoch, 1 px noise, 100 epochs: the
+/// bias grows with σ² and falls with the points per epoch). Held for the next epoch's
+/// passes and linearised again, once the next epoch's tracks have informed their poses,
+/// they end −0.07σ / 0.37σ from it (seeds 2 / 1).
+#[test]
+fn held_tracks_take_the_filter_to_the_batch_solution() {
+    let mut gap = [0.0; 2];
+    for seed in [1, 2] {
+        let o = SimOptions {
+            epochs: 100,
+            points_per_epoch: 185,
+            pixel_sigma: 1.0,
+            ..SimOptions::paper(seed)
+        };
+        let (ds, truth) = simulate_with_truth(&o);
+        let mut cfg = config(&ds, Mode::Full, &PriorSigmas::default());
+        let held = calibrate(&ds, nominal_calibration(&ds), cfg.clone(), |_| {});
+        cfg.hold_up_to = 0;
+        let once = calibrate(&ds, nominal_calibration(&ds), cfg.clone(), |_| {});
+        let batch = Batch::solve(
+            held.estimator.calibration().clone(),
+            truth.camera_poses(),
+            &collect_tracks(&ds),
+            1.0,
+            &cfg.prior_sigma,
+            &nominal_calibration(&ds),
+            10,
+            Hold::Nothing,
+        );
+        let sb = batch.calib_sigma();
+        for (k, out) in [&held, &once].into_iter().enumerate() {
+            let d = calib_diff(out.estimator.calibration(), &batch.cal);
+            // df of both cameras (layout order: left intrinsics, then right)
+            for i in [0, NI] {
+                gap[k] += d[i] / sb[i] / 4.0;
+            }
+        }
+    }
+    eprintln!(
+        "focal length, filter − batch: held {:.2}σ, once {:.2}σ",
+        gap[0], gap[1]
+    );
+    assert!(gap[0].abs() < 0.5, "held: {:.2}σ", gap[0]);
+    assert!(
+        gap[1] > 1.0,
+        "once: {:.2}σ (the effect this test is about)",
+        gap[1]
     );
 }

@@ -8,7 +8,8 @@
 //! POINTS / EPOCHS: another density or length than the paper's (850, 92); NOISE: pixel
 //! σ (0.5); POSES=truth: the batch holds the poses at the truth and solves the
 //! calibration alone (what the poses' own uncertainty does to it); PASSES: the filter's
-//! most Gauss–Newton passes per epoch.
+//! most Gauss–Newton passes per epoch; HOLD_UP_TO: its `hold_up_to` (0: no finished
+//! track is held for a second epoch's passes).
 
 use srecal::batch::{Batch, Hold, collect_tracks};
 use srecal::estimator::Mode;
@@ -42,6 +43,9 @@ fn main() {
     if let Some(p) = env("PASSES") {
         cfg.max_passes = (p as usize).max(1);
         cfg.min_passes = cfg.min_passes.min(cfg.max_passes);
+    }
+    if let Some(t) = env("HOLD_UP_TO") {
+        cfg.hold_up_to = t as usize;
     }
     let out = calibrate(&ds, nominal_calibration(&ds), cfg.clone(), |_| {});
     let est = out.estimator;
