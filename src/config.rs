@@ -397,6 +397,9 @@ pub struct EstimatorTable {
     pub pixel_sigma: f64,
     /// Gate probability of the χ² test on each measurement.
     pub gate_p: f64,
+    /// Full mode: an epoch's finished tracks are linearised again in the next epoch's
+    /// passes when at most this many finish (`estimator::Config::hold_up_to`).
+    pub hold_up_to: usize,
 }
 
 impl Default for EstimatorTable {
@@ -405,6 +408,7 @@ impl Default for EstimatorTable {
             mode: ModeName::Full,
             pixel_sigma: 0.5,
             gate_p: 0.999,
+            hold_up_to: 160,
         }
     }
 }
@@ -857,6 +861,16 @@ impl Config {
             return Err(invalid(
                 "estimator.gate_p",
                 format!("must be within (0.5, 1), found {gp}"),
+            ));
+        }
+        let most = crate::tracks::MAX_ROWS;
+        if self.estimator.hold_up_to > most {
+            return Err(invalid(
+                "estimator.hold_up_to",
+                format!(
+                    "must be at most {most} (the tracks an epoch can hold), found {}",
+                    self.estimator.hold_up_to
+                ),
             ));
         }
 

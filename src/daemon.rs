@@ -57,6 +57,7 @@ fn estimator_config(cfg: &Config, f0l: f64, f0r: f64) -> crate::estimator::Confi
         cfg.prior.internal(f0l, f0r),
     );
     c.gate_p = cfg.estimator.gate_p;
+    c.hold_up_to = cfg.estimator.hold_up_to;
     if mode == crate::estimator::Mode::Paper {
         c.geometry.min_parallax = 0.0; // as offline::config
     }

@@ -157,6 +157,7 @@ fn every_error_names_its_key() {
     bad("[gnss]\nprotocol = [\"ubx\"]\n", "gnss.protocol");
     bad("[gnss]\nport = \" \"\n", "gnss.port");
     bad("[estimator]\ngate_p = 1.0\n", "estimator.gate_p");
+    bad("[estimator]\nhold_up_to = 4096\n", "estimator.hold_up_to");
     bad("[estimator]\nmode = \"fast\"\n", "estimator.mode");
     bad("[estimator]\npixel_sigma = 0\n", "estimator.pixel_sigma");
     bad("[camera]\ncx0 = 700\n", "camera.cx0");
