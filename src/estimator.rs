@@ -104,6 +104,8 @@ pub struct EpochStats {
     pub cost: f64,
     pub dof: usize,
     pub passes: usize,
+    /// Full mode: the epoch's tracks held for the next epoch's passes.
+    pub held: usize,
     /// Whether the pose of this epoch was initialised from its own correspondences.
     pub pose_solved: bool,
     /// The update left the prior's guard region and was undone.
@@ -458,7 +460,7 @@ impl<C: CameraModel> Estimator<C> {
         }
         self.update(&rows[..rows.len().min(MAX_EPOCH_ROWS)], &mut stats);
         if self.cfg.mode == Mode::Full {
-            self.freeze(stats.diverged);
+            stats.held = self.freeze(stats.diverged);
         }
         let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
         EpochReport {
@@ -747,8 +749,9 @@ impl<C: CameraModel> Estimator<C> {
     /// track of its passes but the held ones, from the last pass's Gram matrices), the
     /// estimate before the new measurements (with the re-linearised held tracks only:
     /// what a test of the epoch's innovation compares with), and the tracks held. After
-    /// a divergence nothing of the passes is in the factor, and nothing is held.
-    fn freeze(&mut self, diverged: bool) {
+    /// a divergence nothing of the passes is in the factor, and nothing is held. Returns
+    /// how many are held.
+    fn freeze(&mut self, diverged: bool) -> usize {
         let nf = self.tracks.finished().len();
         if diverged {
             self.scratch.hold[..nf].fill(false);
@@ -781,6 +784,7 @@ impl<C: CameraModel> Estimator<C> {
         self.base_state.clone_from(&self.state);
         let hold = &self.scratch.hold;
         self.tracks.hold(|i| hold[i]);
+        self.tracks.in_pass() - nf
     }
 
     /// χ² threshold of a measurement with `dof` degrees of freedom.

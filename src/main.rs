@@ -552,7 +552,7 @@ fn calibrate_dataset(
         for r in &outcome.reports {
             let s = &r.stats;
             eprintln!(
-                "epoch {:4}: rows {:4} measurements {:4} accepted {:4} rejected parallax/depth/triangulation/gate {:?} chi2/dof {:.3} passes {}{}",
+                "epoch {:4}: rows {:4} measurements {:4} accepted {:4} rejected parallax/depth/triangulation/gate {:?} chi2/dof {:.3} passes {} held {}{}",
                 s.epoch,
                 s.rows_in,
                 s.measurements,
@@ -560,6 +560,7 @@ fn calibrate_dataset(
                 s.rejected,
                 s.chi2 / s.dof.max(1) as f64,
                 s.passes,
+                s.held,
                 if s.diverged {
                     " DIVERGED: update undone"
                 } else {

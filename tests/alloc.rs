@@ -103,7 +103,8 @@ const WARMUP: usize = 20;
 /// Optimised: 140 epochs of 300 correspondences. Unoptimised, the estimator is ~100×
 /// slower (≈ 5 ms per correspondence and epoch, mostly `sre_rows`, `solve_pose` and
 /// `triangulate`), so debug builds use 12 correspondences and 100 counted epochs: the
-/// same code paths (gating needs ≥ 10 measurements), a few seconds per test.
+/// same code paths (gating needs ≥ 10 measurements), a few seconds per test. Either way
+/// fewer tracks end an epoch than `hold_up_to`: they are held for a second epoch's passes.
 const POINTS: usize = if cfg!(debug_assertions) { 12 } else { 300 };
 const COUNTED: usize = if cfg!(debug_assertions) { 100 } else { 120 };
 
@@ -141,20 +142,26 @@ fn steady_state(mode: Mode) {
             black_box(est.process(e.index, ds.rows_of(e.index)));
         }
         let steady = &ds.epochs[WARMUP..];
-        let mut accepted = 0;
+        let (mut accepted, mut held) = (0, 0);
         let ((), c) = count(true, || {
             for e in steady {
                 let rep = est.process(e.index, ds.rows_of(e.index));
                 accepted += rep.stats.accepted;
+                held += rep.stats.held;
                 black_box(rep);
             }
         });
-        (steady.len(), c, accepted)
+        (steady.len(), c, (accepted, held))
     });
+    let (accepted, held) = accepted;
     assert!(counted_epochs >= 100);
     assert!(
         accepted > 0,
         "{mode:?}: nothing accepted, the test would be vacuous"
+    );
+    assert!(
+        mode == Mode::Paper || held > 0,
+        "no track held: the held path went untested"
     );
     assert_eq!(
         c.allocs, 0,

@@ -49,9 +49,9 @@ fn main() {
     let seeds = args.first().copied().unwrap_or(5);
     let epochs = args.get(1).copied().unwrap_or(92) as usize;
     println!(
-        "| seed | epochs | rows/epoch | outliers % (strict / ±0.5 px) | map L / R px | ideal map L / R px | \\|err\\|/σ ≤ 3 | worst \\|err\\|/σ | s |"
+        "| seed | epochs | rows/epoch | outliers % (strict / ±0.5 px) | map L / R px | ideal map L / R px | focal error L / R σ | \\|err\\|/σ ≤ 3 | worst \\|err\\|/σ | s |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let (mut within, mut total) = (0, 0);
     for seed in 1..=seeds {
         let d = match demo(seed, epochs, Mode::Full, false, false) {
@@ -67,15 +67,13 @@ fn main() {
         let (Some(last), Some(truth)) = (d.run.docs.last(), d.dataset.truth.as_ref()) else {
             continue;
         };
-        let z: Vec<f64> = errors(last, truth)
-            .iter()
-            .map(|(e, s)| (e / s).abs())
-            .collect();
+        let signed: Vec<f64> = errors(last, truth).iter().map(|(e, s)| e / s).collect();
+        let z: Vec<f64> = signed.iter().map(|x| x.abs()).collect();
         let ok = z.iter().filter(|&&x| x <= 3.0).count();
         within += ok;
         total += z.len();
         println!(
-            "| {seed} | {epochs} | {:.0} | {:.2} / {:.2} | {:.3} / {:.3} | {:.3} / {:.3} | {ok}/{} | {:.2} | {:.0} |",
+            "| {seed} | {epochs} | {:.0} | {:.2} / {:.2} | {:.3} / {:.3} | {:.3} / {:.3} | {:+.2} / {:+.2} | {ok}/{} | {:.2} | {:.0} |",
             rows as f64 / (epochs - 1) as f64,
             100.0 * bad as f64 / rows.max(1) as f64,
             100.0 * wrong as f64 / rows.max(1) as f64,
@@ -83,6 +81,8 @@ fn main() {
             m[1],
             m[2],
             m[3],
+            signed[0],
+            signed[6],
             z.len(),
             z.iter().fold(0.0f64, |a, &b| a.max(b)),
             d.seconds
