@@ -339,7 +339,8 @@ impl<C: CameraModel> Estimator<C> {
     /// returns to the fused estimate) and re-opens the calibration parameters by process
     /// noise of 1σ `sigma` (internal units, layout order; 0 leaves a parameter as it is):
     /// when that update revealed a drift, its pull must not stay on the parameters that
-    /// did not move. Its measurements are not used again, and the live tracks restart at
+    /// did not move. Its measurements are not used again, nor the tracks held from the
+    /// epoch before (they may already see the change), and the live tracks restart at
     /// this epoch: a track that spans the change mixes two cameras in one landmark, and
     /// such rows pull the re-opened parameters astray.
     /// `rows` are the rows the last [`process`](Self::process) was given (they only
@@ -475,6 +476,7 @@ impl<C: CameraModel> Estimator<C> {
     fn update(&mut self, rows: &[Row], stats: &mut EpochStats) {
         self.gauss_newton(rows, stats);
         if !self.inside_guard() {
+            // back to the epoch's base: without its tracks, nor the ones held into it
             self.srif.copy_from(&self.pre_srif);
             self.state.clone_from(&self.pre_state);
             stats.diverged = true;
@@ -908,10 +910,10 @@ impl<C: CameraModel> Estimator<C> {
         sc.status[i].is_none()
     }
 
-    /// The pass's statistics from each finished track's status and χ², once the gate is
-    /// settled; and each point moved by its step, for the next pass.
-    /// The held tracks count in the cost only: the other figures describe the epoch's
-    /// own measurements (the held ones were counted in the epoch they ended).
+    /// The pass's statistics from each track's status and χ², once the gate is settled;
+    /// and each point moved by its step, for the next pass. The tracks held from the last
+    /// epoch count in the cost only: the other figures describe the epoch's own
+    /// measurements (the held ones were counted in the epoch they ended).
     fn pass_stats(&mut self) -> EpochStats {
         let mut st = EpochStats::default();
         let nf = self.tracks.finished().len();
