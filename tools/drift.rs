@@ -17,7 +17,8 @@
 //! NOISE=px: pixel noise; INIT=truth: step 1 starts at the truth; STEP1=1: step 1's
 //! focal-length error along the way). `scale [seeds]
 //! [epochs] [points]`: step 1's trajectory scale against the truth and its 1σ from step
-//! 1's covariance. MODE=paper runs step 1 in paper mode; REOPEN=x sets the re-opening's
+//! 1's covariance. MODE=paper runs step 1 in paper mode; HOLD_UP_TO=n sets its
+//! `hold_up_to`; REOPEN=x sets the re-opening's
 //! fraction of the prior 1σ; FIRST=n starts `nominal` and `scale` at seed n. Bumps also
 //! print the group's σ before and after.
 
@@ -148,7 +149,7 @@ fn error_model() -> ErrorModel {
 fn calibrator(ds: &Dataset) -> Calibrator {
     Calibrator::new(
         nominal_calibration(ds),
-        config(ds, mode(), &PriorSigmas::default()),
+        step1_config(ds),
         system_inputs(ds, error_model()),
         DriftConfig {
             reopen_fraction: std::env::var("REOPEN")
@@ -166,6 +167,15 @@ fn first_seed(default: u64) -> u64 {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(default)
+}
+
+/// Step 1's configuration: [`mode`], and HOLD_UP_TO=n for its `hold_up_to`.
+fn step1_config(ds: &Dataset) -> srecal::estimator::Config {
+    let mut c = config(ds, mode(), &PriorSigmas::default());
+    if let Some(n) = std::env::var("HOLD_UP_TO").ok().and_then(|s| s.parse().ok()) {
+        c.hold_up_to = n;
+    }
+    c
 }
 
 /// Step 1's mode: full, or paper with MODE=paper.
@@ -409,7 +419,7 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
         };
         let mut cal = Calibrator::new(
             start,
-            config(&ds, mode(), &PriorSigmas::default()),
+            step1_config(&ds),
             system_inputs(&ds, error_model()),
             DriftConfig::default(),
         );
