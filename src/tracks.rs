@@ -312,6 +312,30 @@ mod tests {
         assert_eq!(t.finished()[0].first_epoch, 0);
     }
 
+    /// A held track is in the next epoch's pass behind the new ones, for one epoch; a
+    /// restart lets it go.
+    #[test]
+    fn a_held_track_is_in_the_next_pass_once() {
+        let mut t = Tracks::default();
+        t.advance(0, &[]);
+        t.advance(1, &[row(1, 1.0, 2.0, None), row(1, 10.0, 11.0, None)]);
+        t.advance(2, &[row(2, 2.0, 3.0, None), row(2, 20.0, 21.0, None)]);
+        assert_eq!((t.finished().len(), t.in_pass()), (1, 1));
+        t.hold(|i| i == 0);
+        t.advance(3, &[]);
+        assert_eq!((t.finished().len(), t.in_pass()), (2, 3));
+        assert_eq!(t.get(2).obs(), &[[10.0; 4], [11.0; 4]]);
+        t.hold(|_| false);
+        t.advance(4, &[]);
+        assert_eq!(t.in_pass(), 0);
+        t.advance(5, &[row(5, 1.0, 2.0, None)]);
+        t.advance(6, &[]);
+        t.hold(|_| true);
+        assert_eq!(t.in_pass(), 2);
+        t.restart();
+        assert_eq!(t.in_pass(), 0);
+    }
+
     /// After a restart a live track keeps only its newest pixels, and goes on from them.
     #[test]
     fn restart_keeps_only_the_newest_observation() {

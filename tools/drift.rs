@@ -172,7 +172,10 @@ fn first_seed(default: u64) -> u64 {
 /// Step 1's configuration: [`mode`], and HOLD_UP_TO=n for its `hold_up_to`.
 fn step1_config(ds: &Dataset) -> srecal::estimator::Config {
     let mut c = config(ds, mode(), &PriorSigmas::default());
-    if let Some(n) = std::env::var("HOLD_UP_TO").ok().and_then(|s| s.parse().ok()) {
+    if let Some(n) = std::env::var("HOLD_UP_TO")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
         c.hold_up_to = n;
     }
     c
