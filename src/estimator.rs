@@ -63,8 +63,9 @@ pub struct Config {
     /// their own pixels, they biased the focal length: the filter against the batch
     /// solution of the same data, 250 points an epoch, 200 epochs, seeds 1–4: 1.09σ on
     /// average, 0.30σ held. A held track costs a second linearisation: 160 holds up to
-    /// ≈ 450 points an epoch, where the bias matters most and the time least (at 850,
-    /// ≈ 310 tracks end an epoch, it would double the epoch's time); 0 holds none.
+    /// ≈ 450 points an epoch, where the bias matters most, and an epoch with held tracks
+    /// then has no more tracks per pass than one at 850 points without (≈ 310 end there;
+    /// holding those takes 1.8 × the instructions); 0 holds none.
     pub hold_up_to: usize,
 }
 

@@ -138,10 +138,7 @@ fn case(mode: Mode, points: usize) -> Row {
             points_per_epoch: points,
             ..SimOptions::paper(seed)
         });
-        let mut est = Estimator::new(
-            nominal_calibration(&ds),
-            config(&ds, mode, &PriorSigmas::default()),
-        );
+        let mut est = Estimator::new(nominal_calibration(&ds), step1_config(&ds, mode));
         times.reserve(ds.epochs.len());
         let t_run = Instant::now();
         ALLOCS.store(0, Relaxed);
@@ -235,6 +232,19 @@ fn machine() -> String {
     format!("{model}, nproc {nproc}")
 }
 
+/// The estimator's configuration, with HOLD_UP_TO=n for its `hold_up_to` (the time of
+/// holding every track at 850 points: `HOLD_UP_TO=2048 cargo bench --bench epoch`).
+fn step1_config(ds: &srecal::dataset::Dataset, mode: Mode) -> srecal::estimator::Config {
+    let mut c = config(ds, mode, &PriorSigmas::default());
+    if let Some(n) = std::env::var("HOLD_UP_TO")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        c.hold_up_to = n;
+    }
+    c
+}
+
 /// One epoch, never inlined: the function callgrind counts in (see [`profile`]).
 #[inline(never)]
 fn step(
@@ -262,10 +272,7 @@ fn profile(args: &[String]) {
     });
     // ten runs of the one dataset, so that the samples are the estimator's
     for _ in 0..10 {
-        let mut est = Estimator::new(
-            nominal_calibration(&ds),
-            config(&ds, mode, &PriorSigmas::default()),
-        );
+        let mut est = Estimator::new(nominal_calibration(&ds), step1_config(&ds, mode));
         for e in &ds.epochs {
             black_box(step(&mut est, e.index, ds.rows_of(e.index)));
         }
