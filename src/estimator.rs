@@ -159,8 +159,10 @@ struct Scratch {
     gram: Gram,
     /// RᵀR of the pre-epoch factor (a pass only shifts z, which leaves it as it is).
     info: Information,
-    /// Paper mode: the pass's SRE rows' Gram matrix over their own columns.
+    /// Paper mode: the pass's SRE rows' Gram matrix over their own columns, of the
+    /// epoch's rows and of those held from the last epoch.
     sre_gram: SreGram,
+    held_sre_gram: SreGram,
     /// Full mode: the track being added, and [`track_quartiles`].
     factor: TrackFactor,
     quartile: [f64; WINDOW + 1],
@@ -223,6 +225,10 @@ pub struct Estimator<C: CameraModel> {
     /// `base_state`: where the next epoch's passes start.
     base: Srif,
     base_state: State<C>,
+    /// Paper mode: the last epoch's accepted rows, held for this epoch's passes.
+    held_rows: Box<heapless::Vec<Row, MAX_EPOCH_ROWS>>,
+    /// Paper mode: this epoch's rows are held for the next.
+    paper_hold: bool,
     /// Where the last linearisation was made (the passes' Gram matrices belong there).
     lin_state: State<C>,
     /// The calibration and its marginal square-root information that the epoch's new
@@ -249,13 +255,14 @@ impl<C: CameraModel> Estimator<C> {
             step: track_buffer(Vector3::zeros()),
             chi2: track_buffer(0.0),
             status: track_buffer(None),
-            sre: buffer(SMatrix::zeros()),
+            sre: track_buffer(SMatrix::zeros()),
             ratio: track_buffer(0.0),
-            zhat: buffer([0.0; 8]),
-            curvature: buffer(None),
+            zhat: track_buffer([0.0; 8]),
+            curvature: track_buffer(None),
             gram: Gram::zeros(),
             info: Information::zeros(),
             sre_gram: SreGram::default(),
+            held_sre_gram: SreGram::default(),
             factor: TrackFactor::default(),
             quartile: track_quartiles(),
             gate_nominal: core::array::from_fn(|dof| chi2::quantile(dof.max(1), cfg.gate_p)),
@@ -267,6 +274,8 @@ impl<C: CameraModel> Estimator<C> {
             cfg,
             base: srif.clone(),
             base_state: state.clone(),
+            held_rows: Box::default(),
+            paper_hold: false,
             lin_state: state.clone(),
             before_new: (state.cal.clone(), SMatrix::zeros()),
             pre_srif: srif.clone(),
@@ -365,6 +374,7 @@ impl<C: CameraModel> Estimator<C> {
             i += run.max(1);
         }
         self.tracks.restart();
+        self.held_rows.clear();
         if self.cfg.mode == Mode::Full {
             stats.pose_solved |= self.reinit_newest(&rows[..rows.len().min(MAX_EPOCH_ROWS)]);
         }
@@ -450,20 +460,15 @@ impl<C: CameraModel> Estimator<C> {
             }
         };
         self.before_new = (self.state.cal.clone(), self.calib_sqrt_information());
-        if self.cfg.mode == Mode::Full {
-            // the held tracks are linearised again: their rows leave the factor
-            let moved = self.state.minus(&self.base_state);
-            self.srif.copy_from(&self.base);
-            self.srif.shift(&moved);
-        }
+        // the held measurements are linearised again: their rows leave the factor
+        let moved = self.state.minus(&self.base_state);
+        self.srif.copy_from(&self.base);
+        self.srif.shift(&moved);
         let finalised = self.open_epoch(epoch, rows, needed, &mut stats);
-        if self.cfg.mode == Mode::Full {
-            self.choose_held();
-        }
-        self.update(&rows[..rows.len().min(MAX_EPOCH_ROWS)], &mut stats);
-        if self.cfg.mode == Mode::Full {
-            stats.held = self.freeze(stats.diverged);
-        }
+        let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
+        self.choose_held(rows);
+        self.update(rows, &mut stats);
+        stats.held = self.freeze(rows, stats.diverged);
         let pose = self.state.slots.last().map_or(Pose::identity(), |s| s.pose);
         EpochReport {
             stats,
@@ -728,7 +733,11 @@ impl<C: CameraModel> Estimator<C> {
     /// Choose which of the new tracks are held for the next epoch's passes: all whose
     /// poses stay in the window (when it is full its oldest pose leaves next), when
     /// there are at most `hold_up_to` new tracks.
-    fn choose_held(&mut self) {
+    fn choose_held(&mut self, rows: &[Row]) {
+        if self.cfg.mode == Mode::Paper {
+            self.paper_hold = !rows.is_empty();
+            return;
+        }
         let nf = self.tracks.finished().len();
         let hold = nf <= self.cfg.hold_up_to;
         let leaving = self.state.slots.len() == WINDOW;
@@ -754,13 +763,21 @@ impl<C: CameraModel> Estimator<C> {
     /// what a test of the epoch's innovation compares with), and the tracks held. After
     /// a divergence nothing of the passes is in the factor, and nothing is held. Returns
     /// how many are held.
-    fn freeze(&mut self, diverged: bool) -> usize {
+    fn freeze(&mut self, rows: &[Row], diverged: bool) -> usize {
         let nf = self.tracks.finished().len();
         if diverged {
             self.scratch.hold[..nf].fill(false);
+            self.paper_hold = false;
         }
+        let (again, held) = match self.cfg.mode {
+            Mode::Full => (
+                self.tracks.in_pass() > nf,
+                self.scratch.hold[..nf].contains(&true),
+            ),
+            Mode::Paper => (!self.held_rows.is_empty(), self.paper_hold),
+        };
         let lin = self.lin_state.minus(&self.pre_state);
-        if self.tracks.in_pass() > nf && !diverged {
+        if again && !diverged {
             self.base.copy_from(&self.pre_srif);
             self.base.shift(&lin);
             let sc = &*self.scratch;
@@ -774,7 +791,7 @@ impl<C: CameraModel> Estimator<C> {
                 self.before_new = (mid.cal, r.into());
             }
         }
-        if self.scratch.hold[..nf].contains(&true) {
+        if held {
             self.base.copy_from(&self.pre_srif);
             self.base.shift(&lin);
             let sc = &mut *self.scratch;
@@ -785,6 +802,18 @@ impl<C: CameraModel> Estimator<C> {
             self.base.copy_from(&self.srif);
         }
         self.base_state.clone_from(&self.state);
+        if self.cfg.mode == Mode::Paper {
+            self.held_rows.clear();
+            if held {
+                let gate = self.gate(2);
+                for (i, r) in rows.iter().enumerate() {
+                    if self.scratch.status[i].is_none() && self.scratch.chi2[i] <= gate {
+                        self.held_rows.push(*r).ok();
+                    }
+                }
+            }
+            return self.held_rows.len();
+        }
         let hold = &self.scratch.hold;
         self.tracks.hold(|i| hold[i]);
         self.tracks.in_pass() - nf
@@ -950,15 +979,34 @@ impl<C: CameraModel> Estimator<C> {
     fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {
         let mut st = EpochStats::default();
         let n = self.state.slots.len();
-        if n < 2
-            || self.state.slots[n - 2].epoch.checked_add(1) != Some(self.state.slots[n - 1].epoch)
-        {
+        let consecutive = |a: usize, b: usize| {
+            self.state.slots[a].epoch.checked_add(1) == Some(self.state.slots[b].epoch)
+        };
+        if n < 2 || !consecutive(n - 2, n - 1) {
             return st;
         }
-        let (prev, cur) = (self.state.slots[n - 2], self.state.slots[n - 1]);
+        // the held rows: of the pose pair before, when it is still in the window
+        let nh = if n >= 3
+            && consecutive(n - 3, n - 2)
+            && self
+                .held_rows
+                .first()
+                .is_some_and(|r| r.epoch == self.state.slots[n - 2].epoch)
+        {
+            self.held_rows.len()
+        } else {
+            self.held_rows.clear(); // their poses are gone: nothing to re-linearise
+            0
+        };
+        let nr_all = rows.len() + nh;
         let mut nr = 0;
-        for (i, r) in rows.iter().enumerate() {
-            st.measurements += 1;
+        for i in 0..nr_all {
+            let (r, a, b) = if i < rows.len() {
+                (rows[i], n - 2, n - 1)
+            } else {
+                (self.held_rows[i - rows.len()], n - 3, n - 2)
+            };
+            let (prev, cur) = (self.state.slots[a], self.state.slots[b]);
             let z: Pixels = core::array::from_fn(|j| if j < 4 { r.cur[j] } else { r.prev[j - 4] });
             if first {
                 // each epoch starts from the observations, projects twice, then follows
@@ -993,29 +1041,66 @@ impl<C: CameraModel> Estimator<C> {
             first,
         );
         let gate = self.gate(2);
-        let (cp, cc) = (pose(n - 2), pose(n - 1));
         self.scratch.sre_gram.clear();
-        for i in 0..rows.len() {
-            if let Some(e) = self.scratch.status[i] {
-                st.rejected[e as usize] += 1;
-                st.cost += gate;
-                continue;
+        self.scratch.held_sre_gram.clear();
+        for i in 0..nr_all {
+            let own = i < rows.len();
+            let refused = match self.scratch.status[i] {
+                Some(e) => Some(e),
+                None => (self.scratch.chi2[i] > gate).then_some(Reject::Gate),
+            };
+            if !own {
+                st.cost += if refused.is_some() {
+                    gate
+                } else {
+                    self.scratch.chi2[i]
+                };
+            } else {
+                st.measurements += 1;
+                if let Some(e) = refused {
+                    st.rejected[e as usize] += 1;
+                    st.cost += gate;
+                } else {
+                    st.cost += self.scratch.chi2[i];
+                    st.accepted += 1;
+                    st.chi2 += self.scratch.chi2[i];
+                    st.dof += 2;
+                }
             }
-            if self.scratch.chi2[i] > gate {
-                st.rejected[Reject::Gate as usize] += 1;
-                st.cost += gate;
-                continue;
+            if refused.is_none() {
+                let sc = &mut *self.scratch;
+                if own {
+                    &mut sc.sre_gram
+                } else {
+                    &mut sc.held_sre_gram
+                }
+                .push(&sc.sre[i]);
+                sc.merged += 1;
             }
-            st.cost += self.scratch.chi2[i];
-            let sc = &mut *self.scratch;
-            sc.sre_gram.push(&sc.sre[i]);
-            sc.merged += 1;
-            st.accepted += 1;
-            st.chi2 += sc.chi2[i];
-            st.dof += 2;
         }
         let sc = &mut *self.scratch;
-        sc.sre_gram.add_to(&mut sc.gram, cp, cc, prev.fixed);
+        let own = if self.paper_hold {
+            sc.parts[Part::Held as usize].fill(0.0);
+            &mut sc.parts[Part::Held as usize]
+        } else {
+            &mut sc.gram
+        };
+        sc.sre_gram
+            .add_to(own, pose(n - 2), pose(n - 1), self.state.slots[n - 2].fixed);
+        if self.paper_hold {
+            sc.gram += &sc.parts[Part::Held as usize];
+        }
+        if nh > 0 {
+            let again = &mut sc.parts[Part::Again as usize];
+            again.fill(0.0);
+            sc.held_sre_gram.add_to(
+                again,
+                pose(n - 3),
+                pose(n - 2),
+                self.state.slots[n - 3].fixed,
+            );
+            sc.gram += &sc.parts[Part::Again as usize];
+        }
         st
     }
 }
