@@ -6,6 +6,7 @@ use srecal::batch::{Batch, Hold, collect_tracks};
 use srecal::camera::NI;
 use srecal::estimator::Mode;
 use srecal::layout::{CALIB_DIM, CALIB_NAMES};
+use srecal::metrics::map_error;
 use srecal::offline::{PriorSigmas, calibrate, config, nominal_calibration};
 use srecal::pose::Pose;
 use srecal::sim::{SimOptions, simulate_with_truth};
@@ -129,6 +130,27 @@ fn paper_mode_stays_finite_and_inside_its_priors() {
         );
     }
     assert!(out.reports.iter().map(|r| r.stats.accepted).sum::<usize>() > 1000);
+}
+
+/// Paper mode on the paper's set-up, from its zero start, at the paper's level (its own
+/// SRE2 estimates: 0.80 / 1.32 px by this ray map): seeds 1 and 5 end at 0.98 / 1.02 and
+/// 0.82 / 0.86 px. Linearising each epoch's rows once, without holding them for the
+/// next epoch's passes, they ended at 2.97 / 3.07 and 3.92 / 4.24 px.
+#[test]
+fn paper_mode_reaches_the_papers_level() {
+    for seed in [1, 5] {
+        let (ds, truth) = simulate_with_truth(&SimOptions::paper(seed));
+        let cfg = config(&ds, Mode::Paper, &PriorSigmas::default());
+        let out = calibrate(&ds, nominal_calibration(&ds), cfg, |_| {});
+        let cal = out.estimator.calibration();
+        let (w, h) = (ds.info.width, ds.info.height);
+        let map = [
+            map_error(&cal.left, &truth.stereo.left, w, h),
+            map_error(&cal.right, &truth.stereo.right, w, h),
+        ];
+        eprintln!("seed {seed}: ray map {:.3} / {:.3} px", map[0], map[1]);
+        assert!(map.iter().all(|&m| m < 1.3), "seed {seed}: {map:?}");
+    }
 }
 
 /// Every per-epoch document carries finite numbers; the final one says CALIBRATED on
