@@ -3,8 +3,9 @@
 //! initialise it), chain rows into tracks, then Gauss–Newton passes that re-linearise
 //! the epoch's measurements from the stored pre-epoch factor, gate them, and merge
 //! them into the square-root factor; then the divergence guard, and (full mode) the
-//! newest pose re-initialised against the updated estimate and `freeze`: the tracks
-//! held for the next epoch's passes chosen, the others fixed into its base factor.
+//! newest pose re-initialised against the updated estimate and `freeze`: the
+//! measurements held for the next epoch's passes (tracks, or paper mode's rows) kept,
+//! the others fixed into its base factor.
 //! All buffers are allocated in `new`.
 
 use crate::calib::StereoCalibration;
@@ -65,7 +66,9 @@ pub struct Config {
     /// average, 0.30σ held. A held track costs a second linearisation: 160 holds up to
     /// ≈ 450 points an epoch, where the bias matters most, and an epoch with held tracks
     /// then has no more tracks per pass than one at 850 points without (≈ 310 end there;
-    /// holding those takes 1.8 × the instructions); 0 holds none.
+    /// holding those takes 1.8 × the instructions); 0 holds none. Paper mode holds every
+    /// epoch's accepted rows whatever this says: linearised once, its mean ray map over
+    /// seeds 1–5 was 3.3 px, held 0.9 px (the paper's own: 0.8 / 1.3), at 2.6 × the time.
     pub hold_up_to: usize,
 }
 
@@ -730,9 +733,10 @@ impl<C: CameraModel> Estimator<C> {
         solved
     }
 
-    /// Choose which of the new tracks are held for the next epoch's passes: all whose
-    /// poses stay in the window (when it is full its oldest pose leaves next), when
-    /// there are at most `hold_up_to` new tracks.
+    /// Choose what of the epoch is held for the next epoch's passes. Full mode: the new
+    /// tracks whose poses stay in the window (when it is full its oldest pose leaves
+    /// next), when there are at most `hold_up_to` of them. Paper mode: its rows (those
+    /// the passes accept, `freeze` keeps).
     fn choose_held(&mut self, rows: &[Row]) {
         if self.cfg.mode == Mode::Paper {
             self.paper_hold = !rows.is_empty();
@@ -747,6 +751,7 @@ impl<C: CameraModel> Estimator<C> {
         }
     }
 
+    /// Full mode: the part of the pass track `i` belongs to.
     fn part(&self, i: usize) -> Part {
         if i >= self.tracks.finished().len() {
             Part::Again
@@ -758,11 +763,11 @@ impl<C: CameraModel> Estimator<C> {
     }
 
     /// After the passes: the base factor of the next epoch (this epoch's with every
-    /// track of its passes but the held ones, from the last pass's Gram matrices), the
-    /// estimate before the new measurements (with the re-linearised held tracks only:
-    /// what a test of the epoch's innovation compares with), and the tracks held. After
-    /// a divergence nothing of the passes is in the factor, and nothing is held. Returns
-    /// how many are held.
+    /// measurement of its passes but the ones held now, from the last pass's Gram
+    /// matrices), the estimate before the new measurements (with the re-linearised held
+    /// ones only: what a test of the epoch's innovation compares with), and what is held.
+    /// After a divergence nothing of the passes is in the factor, and nothing is held.
+    /// Returns how many are held.
     fn freeze(&mut self, rows: &[Row], diverged: bool) -> usize {
         let nf = self.tracks.finished().len();
         if diverged {
