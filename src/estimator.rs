@@ -739,7 +739,7 @@ impl<C: CameraModel> Estimator<C> {
     /// the passes accept, `freeze` keeps).
     fn choose_held(&mut self, rows: &[Row]) {
         if self.cfg.mode == Mode::Paper {
-            self.paper_hold = !rows.is_empty();
+            self.paper_hold = !rows.is_empty() && self.consecutive(1);
             return;
         }
         let nf = self.tracks.finished().len();
@@ -749,6 +749,13 @@ impl<C: CameraModel> Estimator<C> {
             let s0 = self.state.slots_of(t.first_epoch, t.obs().len());
             self.scratch.hold[i] = hold && s0.is_some_and(|s| !(leaving && s == 0));
         }
+    }
+
+    /// Whether the slots `back` and `back` − 1 from the newest hold consecutive epochs.
+    fn consecutive(&self, back: usize) -> bool {
+        let s = &self.state.slots;
+        s.len() > back
+            && s[s.len() - 1 - back].epoch.checked_add(1) == Some(s[s.len() - back].epoch)
     }
 
     /// Full mode: the part of the pass track `i` belongs to.
@@ -984,15 +991,11 @@ impl<C: CameraModel> Estimator<C> {
     fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {
         let mut st = EpochStats::default();
         let n = self.state.slots.len();
-        let consecutive = |a: usize, b: usize| {
-            self.state.slots[a].epoch.checked_add(1) == Some(self.state.slots[b].epoch)
-        };
-        if n < 2 || !consecutive(n - 2, n - 1) {
+        if !self.consecutive(1) {
             return st;
         }
         // the held rows: of the pose pair before, when it is still in the window
-        let nh = if n >= 3
-            && consecutive(n - 3, n - 2)
+        let nh = if self.consecutive(2)
             && self
                 .held_rows
                 .first()

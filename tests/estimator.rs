@@ -222,9 +222,37 @@ fn finalised_poses_have_honest_covariances() {
 #[test]
 fn bad_rows_and_epochs_neither_panic_nor_poison() {
     let (ds, truth) = simulate_with_truth(&small(61));
+    let est = feed_bad_input(&ds, Mode::Full);
+    let cov = est.calib_covariance();
+    assert!(cov.iter().all(|x| x.is_finite()));
+    let d = calib_diff(est.calibration(), &truth.stereo);
+    for i in 0..CALIB_DIM {
+        assert!(
+            (d[i] / cov[(i, i)].sqrt()).abs() < 4.0,
+            "{}: {:.2} σ",
+            CALIB_NAMES[i],
+            d[i] / cov[(i, i)].sqrt()
+        );
+    }
+    // paper mode's sigmas are optimistic: there, finite and inside its priors
+    let est = feed_bad_input(&ds, Mode::Paper);
+    let prior = config(&ds, Mode::Paper, &PriorSigmas::default()).prior_sigma;
+    let d = calib_diff(est.calibration(), &nominal_calibration(&ds));
+    assert!(est.calib_covariance().iter().all(|x| x.is_finite()));
+    for i in 0..CALIB_DIM {
+        assert!((d[i] / prior[i]).abs() <= 3.0, "paper: {}", CALIB_NAMES[i]);
+    }
+}
+
+/// The dataset's epochs with junk, duplicate rows, a gap, an epoch again, one out of
+/// order and one at u32::MAX.
+fn feed_bad_input(
+    ds: &srecal::dataset::Dataset,
+    mode: Mode,
+) -> srecal::estimator::Estimator<srecal::camera::RadialCamera> {
     let mut est = srecal::estimator::Estimator::new(
-        nominal_calibration(&ds),
-        config(&ds, Mode::Full, &PriorSigmas::default()),
+        nominal_calibration(ds),
+        config(ds, mode, &PriorSigmas::default()),
     );
     let junk = srecal::dataset::Row {
         epoch: 0,
@@ -247,17 +275,7 @@ fn bad_rows_and_epochs_neither_panic_nor_poison() {
         }
     }
     est.process(u32::MAX, ds.rows_of(20));
-    let cov = est.calib_covariance();
-    assert!(cov.iter().all(|x| x.is_finite()));
-    let d = calib_diff(est.calibration(), &truth.stereo);
-    for i in 0..CALIB_DIM {
-        assert!(
-            (d[i] / cov[(i, i)].sqrt()).abs() < 4.0,
-            "{}: {:.2} σ",
-            CALIB_NAMES[i],
-            d[i] / cov[(i, i)].sqrt()
-        );
-    }
+    est
 }
 
 /// At 20 Hz a landmark stays in view for longer than the window: tracks are processed at
