@@ -217,10 +217,13 @@ impl Calibrator {
     /// Step 2 on a live GPS/INS solution that comes with each epoch
     /// ([`epoch_with_nav`](Self::epoch_with_nav)) instead of a recorded track.
     pub fn with_live_step2(mut self, cfg: SystemConfig) -> Self {
+        // each end is the synchroniser's solution at an exposure (within its own
+        // max_gnss_gap_s of a record): the interval between them, however long frames
+        // dropped made it, is no gap to interpolate across
         let nav = Navigation::Live {
             cfg: TrackConfig {
-                error_model: cfg.error_model,
-                ..TrackConfig::default()
+                max_gap_s: f64::INFINITY,
+                ..cfg.error_model.into()
             },
             tangent: None,
         };

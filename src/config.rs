@@ -11,7 +11,7 @@ use crate::dataset::SystemNominal;
 use crate::estimator::Mode;
 use crate::offline::PriorSigmas;
 use crate::sensors::serial::{DataBits, FlowControl, Parity, SerialConfig, StopBits};
-use crate::system::ErrorModel;
+use crate::system::{ErrorModel, TrackConfig};
 use serde::{Deserialize, Deserializer};
 use std::fmt;
 use std::net::{IpAddr, SocketAddr};
@@ -263,6 +263,10 @@ pub struct Gnss {
     /// Gauss–Markov by step 2; 0: white (fresh every record). See
     /// [`ErrorModel::DEFAULT`] for why white is not the default.
     pub error_correlation_s: f64,
+    /// Step 2 interpolates a recorded solution to an exposure only across intervals
+    /// between records up to this long (s): above a 10 Hz solution's, below a 1 Hz
+    /// logger's (which needs more, and brings its interpolation error).
+    pub max_gap_s: f64,
 }
 
 impl Default for Gnss {
@@ -279,6 +283,7 @@ impl Default for Gnss {
                 ErrorModel::GaussMarkov { tau_s } => tau_s,
                 ErrorModel::White => 0.0,
             },
+            max_gap_s: TrackConfig::MAX_GAP_S,
         }
     }
 }
@@ -292,6 +297,14 @@ impl Gnss {
             }
         } else {
             ErrorModel::White
+        }
+    }
+
+    /// How step 2 reads a recorded solution.
+    pub fn track_config(&self) -> TrackConfig {
+        TrackConfig {
+            max_gap_s: self.max_gap_s,
+            ..self.error_model().into()
         }
     }
 
@@ -831,6 +844,7 @@ impl Config {
             3600.0,
             false,
         )?;
+        range("gnss.max_gap_s", g.max_gap_s, 0.0, 60.0, true)?;
 
         // [sync]
         range(

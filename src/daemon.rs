@@ -333,7 +333,7 @@ fn srecal_dataset(dir: &Path, realtime: bool) -> Result<Recording> {
     let calibrator = Calibrator::new(
         nominal_calibration(&ds),
         crate::offline::config(&ds, mode, &PriorSigmas::default()),
-        system_inputs(&ds, ErrorModel::DEFAULT),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     Ok(Recording {

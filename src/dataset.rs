@@ -587,10 +587,6 @@ fn positive(x: f64) -> bool {
     x > 0.0
 }
 
-fn non_negative(x: f64) -> bool {
-    x >= 0.0
-}
-
 fn any(_: f64) -> bool {
     true
 }
@@ -636,11 +632,13 @@ fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
                 any,
                 "",
             )?,
-            lever_arm_sigma_m: t.vec3("lever_arm_sigma_m", non_negative, " ≥ 0")?,
+            // a prior 1σ of 0 would be infinite information: a surveyed value still
+            // has its survey's 1σ
+            lever_arm_sigma_m: t.vec3("lever_arm_sigma_m", positive, " > 0")?,
             rotvec_camera_to_body_sigma_deg: t.vec3(
                 "rotvec_camera_to_body_sigma_deg",
-                non_negative,
-                " ≥ 0",
+                positive,
+                " > 0",
             )?,
         }),
         None => None,

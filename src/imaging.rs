@@ -370,7 +370,7 @@ pub fn demo(
     let mut cal = Calibrator::new(
         start,
         config(&ds, mode, &PriorSigmas::default()),
-        system_inputs(&ds, ErrorModel::DEFAULT),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     let bodies = body_poses(&truth);

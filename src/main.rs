@@ -10,7 +10,7 @@ use srecal::offline::{PriorSigmas, config, nominal_calibration, run_from, system
 use srecal::persist::{Session, resume_calibrator};
 use srecal::report::table;
 use srecal::sim::{Bump, SimOptions, simulate};
-use srecal::system::ErrorModel;
+use srecal::system::{ErrorModel, TrackConfig};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -169,7 +169,7 @@ enum Command {
         stream: Option<PathBuf>,
         #[arg(long, value_enum, default_value_t = InitArg::Nominal)]
         init: InitArg,
-        /// Configuration file as the daemon's (config/vehicle.toml; every table optional, validated like check-config): its [prior] (f_px, c_px, k1, k2, k3, baseline_m, rot_deg: 1σ about nominal) and [gnss] error_correlation_s (GPS/INS error correlation time, s, default 20; 0 = white) are used
+        /// Configuration file as the daemon's (config/vehicle.toml; every table optional, validated like check-config): its [prior] (f_px, c_px, k1, k2, k3, baseline_m, rot_deg: 1σ about nominal) and [gnss] error_correlation_s (GPS/INS error correlation time, s, default 20; 0 = white) and max_gap_s (longest interval between GPS/INS records step 2 interpolates across, s, default 0.25) are used
         #[arg(long)]
         config: Option<PathBuf>,
         /// Log every epoch's measurement counts, rejections and χ² to stderr
@@ -242,7 +242,7 @@ fn run(cli: Cli) -> Result<()> {
                 mode,
                 init,
                 &PriorSigmas::default(),
-                ErrorModel::DEFAULT,
+                ErrorModel::DEFAULT.into(),
                 None,
                 None,
                 verbose,
@@ -423,7 +423,7 @@ fn run(cli: Cli) -> Result<()> {
             let ds = Dataset::read(&dataset).map_err(|e| e.to_string())?;
             let (prior, errors) = match config {
                 Some(p) => read_calibrate_config(&p)?,
-                None => (PriorSigmas::default(), ErrorModel::DEFAULT),
+                None => (PriorSigmas::default(), ErrorModel::DEFAULT.into()),
             };
             calibrate_dataset(
                 &ds,
@@ -458,11 +458,11 @@ fn check_sim(o: &SimOptions) -> Result<()> {
     Ok(())
 }
 
-/// `calibrate --config`: the [prior] sigmas and the GPS/INS error model of a daemon
-/// configuration file, validated as `check-config` does.
-fn read_calibrate_config(path: &Path) -> Result<(PriorSigmas, ErrorModel)> {
+/// `calibrate --config`: the [prior] sigmas and how step 2 reads the GPS/INS solution
+/// (`[gnss]`) of a daemon configuration file, validated as `check-config` does.
+fn read_calibrate_config(path: &Path) -> Result<(PriorSigmas, TrackConfig)> {
     let cfg = srecal::config::load(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok((cfg.prior, cfg.gnss.error_model()))
+    Ok((cfg.prior, cfg.gnss.track_config()))
 }
 
 fn calibrate_dataset(
@@ -470,7 +470,7 @@ fn calibrate_dataset(
     mode: ModeArg,
     init: InitArg,
     prior: &PriorSigmas,
-    errors: ErrorModel,
+    errors: TrackConfig,
     out: Option<&Path>,
     stream: Option<&Path>,
     verbose: bool,

@@ -106,25 +106,41 @@ pub struct Outcome {
     pub seconds: f64,
 }
 
-/// Step 2's inputs when the dataset has a usable GPS/INS solution, whose errors
-/// correlate in time as `errors` says (usually [`ErrorModel::DEFAULT`]).
-pub fn system_inputs(ds: &Dataset, errors: ErrorModel) -> Option<(GpsInsTrack, SystemConfig)> {
+/// Step 2's inputs when the dataset has a usable GPS/INS solution, read as `track` says
+/// (usually `ErrorModel::DEFAULT.into()`). What would make step 2 quietly useless is
+/// said on stderr: dropped records, records further apart than it interpolates across.
+pub fn system_inputs(ds: &Dataset, track: TrackConfig) -> Option<(GpsInsTrack, SystemConfig)> {
     if ds.gpsins.is_empty() {
         return None;
     }
-    let track_cfg = TrackConfig {
-        error_model: errors,
-        ..TrackConfig::default()
-    };
-    match GpsInsTrack::with_config(&ds.gpsins, track_cfg) {
-        Ok(track) => Some((
-            track,
-            SystemConfig {
-                nominal: ds.info.system.unwrap_or_default(),
-                error_model: errors,
-                ..SystemConfig::default()
-            },
-        )),
+    match GpsInsTrack::with_config(&ds.gpsins, track) {
+        Ok(t) => {
+            if t.dropped() > 0 {
+                eprintln!(
+                    "srecal: gpsins.csv: {} of {} records left out (a non-finite value or sd, \
+                     or a time not after the previous record's)",
+                    t.dropped(),
+                    ds.gpsins.len()
+                );
+            }
+            if t.median_interval() > track.max_gap_s {
+                eprintln!(
+                    "srecal: gpsins.csv: records are {:.3} s apart, more than the {} s step 2 \
+                     interpolates across: step 2 will find no solution at the exposures; \
+                     set [gnss] max_gap_s (calibrate --config) above the logger's interval",
+                    t.median_interval(),
+                    track.max_gap_s
+                );
+            }
+            Some((
+                t,
+                SystemConfig {
+                    nominal: ds.info.system.unwrap_or_default(),
+                    error_model: track.error_model,
+                    ..SystemConfig::default()
+                },
+            ))
+        }
         Err(e) => {
             eprintln!("srecal: gpsins.csv not usable, step 2 skipped: {e}");
             None
@@ -143,7 +159,7 @@ pub fn calibrate(
     let cal = Calibrator::new(
         init,
         cfg,
-        system_inputs(ds, ErrorModel::DEFAULT),
+        system_inputs(ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     run(ds, cal, sink)

@@ -43,25 +43,51 @@ fn live_step_2_matches_the_recorded_track() {
     let mut recorded = Calibrator::new(
         nominal_calibration(&ds),
         cfg.clone(),
-        system_inputs(&ds, ErrorModel::White),
+        system_inputs(&ds, ErrorModel::White.into()),
         DriftConfig::default(),
     );
-    let mut live = Calibrator::new(nominal_calibration(&ds), cfg, None, DriftConfig::default())
+    // live twice: as recorded, and with every time stretched × 2.5 (3 Hz exposures, or
+    // 7.5 Hz dropping frames: 0.33 s between the solutions at consecutive epochs, which
+    // are the synchroniser's and need no interpolation across that interval)
+    let live = || {
+        Calibrator::new(
+            nominal_calibration(&ds),
+            cfg.clone(),
+            None,
+            DriftConfig::default(),
+        )
         .with_live_step2(SystemConfig {
             error_model: ErrorModel::White,
             ..SystemConfig::default()
-        });
-    let (mut a, mut b) = (None, None);
+        })
+    };
+    let mut live = [(live(), 1.0), (live(), 2.5)];
+    let (mut a, mut b) = (None, [None, None]);
     for e in &ds.epochs {
         let rows = ds.rows_of(e.index);
         a = Some(recorded.epoch(e.index, e.t, rows, &[]).0);
-        let nav = at(&ds.gpsins, e.t);
-        b = Some(live.epoch_with_nav(e.index, e.t, rows, &[], nav).0);
+        for ((cal, stretch), b) in live.iter_mut().zip(&mut b) {
+            let nav = at(&ds.gpsins, e.t).map(|g| GpsIns {
+                t: g.t * *stretch,
+                ..g
+            });
+            *b = Some(
+                cal.epoch_with_nav(e.index, e.t * *stretch, rows, &[], nav)
+                    .0,
+            );
+        }
     }
-    let (a, b) = (
-        a.unwrap().system.unwrap(),
-        b.unwrap().system.expect("live step 2 runs"),
-    );
+    let a = a.unwrap().system.unwrap();
+    for b in b {
+        live_matches_recorded(&a, &b.unwrap().system.expect("live step 2 runs"), &truth);
+    }
+}
+
+fn live_matches_recorded(
+    a: &srecal::document::SystemDoc,
+    b: &srecal::document::SystemDoc,
+    truth: &srecal::sim::SimTruth,
+) {
     let la = truth.system.lever_arm;
     for i in 0..2 {
         // horizontal lever arm: both near the truth, and near each other
@@ -105,7 +131,7 @@ fn a_gps_ins_error_model_that_does_not_fit_is_flagged() {
         let mut cal = Calibrator::new(
             nominal_calibration(&ds),
             cfg.clone(),
-            system_inputs(&ds, model),
+            system_inputs(&ds, model.into()),
             DriftConfig::default(),
         );
         let mut flagged = 0;
@@ -156,7 +182,7 @@ fn step_1_calibration_error_enters_step_2_sigmas() {
     let mut cal = Calibrator::new(
         nominal_calibration(&ds),
         config(&ds, Mode::Full, &PriorSigmas::default()),
-        system_inputs(&ds, ErrorModel::DEFAULT),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     let mut last = None;

@@ -158,6 +158,7 @@ fn every_error_names_its_key() {
     bad("[gnss]\nport = \" \"\n", "gnss.port");
     bad("[estimator]\ngate_p = 1.0\n", "estimator.gate_p");
     bad("[estimator]\nhold_up_to = 4096\n", "estimator.hold_up_to");
+    bad("[gnss]\nmax_gap_s = 0\n", "gnss.max_gap_s");
     bad("[estimator]\nmode = \"fast\"\n", "estimator.mode");
     bad("[estimator]\npixel_sigma = 0\n", "estimator.pixel_sigma");
     bad("[camera]\ncx0 = 700\n", "camera.cx0");

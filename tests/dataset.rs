@@ -513,7 +513,12 @@ fn bad_toml_names_the_key_and_range() {
         ),
         (
             format!("{TOML}[system]\nlever_arm_sigma_m = [0.1, -0.1, 0.1]\n"),
-            "[system] lever_arm_sigma_m: expected an array of 3 finite numbers ≥ 0",
+            "[system] lever_arm_sigma_m: expected an array of 3 finite numbers > 0",
+        ),
+        (
+            // "surveyed, hold it" would be infinite information
+            format!("{TOML}[system]\nrotvec_camera_to_body_sigma_deg = [0, 0, 0]\n"),
+            "[system] rotvec_camera_to_body_sigma_deg: expected an array of 3 finite numbers > 0",
         ),
         (
             with("description = \"unit test\"", "description = 3"),

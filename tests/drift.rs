@@ -32,7 +32,7 @@ fn run_mode(
     let mut cal = Calibrator::new(
         nominal_calibration(&ds),
         config(&ds, mode, &PriorSigmas::default()),
-        system_inputs(&ds, ErrorModel::DEFAULT),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     let docs = ds
@@ -259,7 +259,7 @@ fn a_sharp_corner_is_not_a_knock() {
     let mut cal = Calibrator::new(
         nominal_calibration(&ds),
         config(&ds, Mode::Full, &PriorSigmas::default()),
-        system_inputs(&ds, ErrorModel::White),
+        system_inputs(&ds, ErrorModel::White.into()),
         DriftConfig::default(),
     );
     let docs: Vec<Document> = ds

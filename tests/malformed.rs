@@ -1271,7 +1271,7 @@ fn saved_state() -> (Dataset, Saved) {
     let cal = srecal::calibrator::Calibrator::new(
         nominal_calibration(&ds),
         config(&ds, Mode::Full, &PriorSigmas::default()),
-        system_inputs(&ds, ErrorModel::DEFAULT),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     let mut saved = None;
@@ -1296,7 +1296,7 @@ fn resume(ds: &Dataset, s: &Saved) {
     let cal = persist::resume_calibrator(
         s,
         config(ds, Mode::Full, &PriorSigmas::default()),
-        system_inputs(ds, ErrorModel::DEFAULT),
+        system_inputs(ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     );
     run_from(ds, cal, Some(s), |doc, cal| {

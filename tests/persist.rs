@@ -47,7 +47,7 @@ fn calibrator(ds: &Dataset) -> Calibrator {
     Calibrator::new(
         nominal_calibration(ds),
         cfg,
-        system_inputs(ds, ErrorModel::DEFAULT),
+        system_inputs(ds, ErrorModel::DEFAULT.into()),
         DriftConfig::default(),
     )
 }

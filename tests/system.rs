@@ -22,10 +22,11 @@ use srecal::pose::Pose;
 use srecal::sim::{self, GnssNoise, SimOptions, SimTruth, TruePose};
 use srecal::so3;
 use srecal::system::*;
+use std::f64::consts::PI;
 
 const ROT_NOISE_DEG: f64 = 0.01;
 const POS_NOISE: f64 = 0.005;
-const DEG: f64 = std::f64::consts::PI / 180.0;
+const DEG: f64 = PI / 180.0;
 
 fn gauss(rng: &mut StdRng) -> f64 {
     rng.sample(StandardNormal)
@@ -415,19 +416,68 @@ fn track_bounds_gaps_and_errors() {
         let err = so3::log(&(body(t).0.transpose() * n.rot_bn)).norm();
         assert!(err < 1e-6 && (n.pos - body(t).1).norm() < 1e-6, "{t} {err}");
     }
+    // a record at the end of a gap's left side is still a solution (the interval
+    // before it holds it)
+    let edge = gps.iter().rev().find(|g| g.t <= 4.0 + 1e-9).unwrap().t;
+    assert!(track.at(edge).is_some(), "at {edge}, before the gap");
+    // bad records are left out and counted, not the whole track
     let mut bad = gps.clone();
     bad[3].t = bad[2].t;
-    assert_eq!(
-        GpsInsTrack::new(&bad).unwrap_err(),
-        TrackError::NotIncreasing { index: 3 }
-    );
-    let mut bad = gps.clone();
     bad[5].h_m = f64::NAN;
-    assert_eq!(
-        GpsInsTrack::new(&bad).unwrap_err(),
-        TrackError::NonFinite { index: 5 }
-    );
+    bad[7].t = bad[1].t; // the clock stepped back
+    let track = GpsInsTrack::new(&bad).unwrap();
+    assert_eq!((track.dropped(), track.len()), (3, gps.len() - 3));
+    assert!(track.at(gps[5].t).is_some());
+    bad.iter_mut().for_each(|g| g.h_m = f64::NAN);
+    assert_eq!(GpsInsTrack::new(&bad).unwrap_err(), TrackError::Empty);
     assert_eq!(GpsInsTrack::new(&[]).unwrap_err(), TrackError::Empty);
+}
+
+/// A 1 Hz logger: no solution between its records by default, every one with `max_gap_s`
+/// above its interval. Roll through ±180° (an IMU mounted upside down) interpolates the
+/// short way round, so the Euler-error Jacobian is that of the true attitude. Records
+/// merely uneven (one missing at a constant rate of turn) get no kink allowance.
+#[test]
+fn track_slow_loggers_roll_wrap_and_uneven_records() {
+    let body = |t: f64| {
+        (
+            sim::euler_to_dcm(179.9f64.to_radians() + 0.01 * t, 0.01, 0.5 * t),
+            Vector3::new(10.0 * t, 0.0, 0.0),
+        )
+    };
+    let slow = records(body, (0.0, 10.0), sim::GPSINS_SIGMA, 0.0, None, 1);
+    let slow: Vec<_> = slow
+        .into_iter()
+        .step_by(sim::GPSINS_RATE_HZ as usize)
+        .collect();
+    assert!((slow[1].t - slow[0].t - 1.0).abs() < 1e-9);
+    let track = GpsInsTrack::new(&slow).unwrap();
+    assert!((track.median_interval() - 1.0).abs() < 1e-9);
+    assert!(track.at(2.5).is_none());
+    let track = GpsInsTrack::with_config(
+        &slow,
+        TrackConfig {
+            max_gap_s: 1.5,
+            ..TrackConfig::default()
+        },
+    )
+    .unwrap();
+    // roll passes 180° at t ≈ 0.17 s
+    let n = track.at(0.5).expect("within max_gap_s");
+    let roll_true = 179.9f64.to_radians() + 0.005;
+    let wrap = |a: f64| (a + PI).rem_euclid(2.0 * PI) - PI;
+    assert!(wrap(n.roll - roll_true).abs() < 1e-3, "roll {}", n.roll);
+    let mut fast = records(body, (0.0, 2.0), sim::GPSINS_SIGMA, 0.0, None, 1);
+    fast.remove(50); // t = 1.0
+    let track = GpsInsTrack::new(&fast).unwrap();
+    for t in [0.975, 0.995, 1.005, 1.025] {
+        let n = track.at(t).unwrap();
+        assert!(
+            n.sigma_interp.iter().all(|&x| x == 0.0),
+            "{t}: {:?}",
+            n.sigma_interp
+        );
+    }
 }
 
 // ------------------------------------------------------------------ hand-eye

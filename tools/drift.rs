@@ -150,7 +150,7 @@ fn calibrator(ds: &Dataset) -> Calibrator {
     Calibrator::new(
         nominal_calibration(ds),
         step1_config(ds),
-        system_inputs(ds, error_model()),
+        system_inputs(ds, error_model().into()),
         DriftConfig {
             reopen_fraction: std::env::var("REOPEN")
                 .ok()
@@ -344,7 +344,7 @@ fn diag(seed: u64, epochs: usize) {
     let mut cal = Calibrator::new(
         nominal_calibration(&ds),
         config(&ds, Mode::Full, &PriorSigmas::default()),
-        system_inputs(&ds, error_model()),
+        system_inputs(&ds, error_model().into()),
         DriftConfig {
             enabled: false,
             ..DriftConfig::default()
@@ -423,7 +423,7 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
         let mut cal = Calibrator::new(
             start,
             step1_config(&ds),
-            system_inputs(&ds, error_model()),
+            system_inputs(&ds, error_model().into()),
             DriftConfig::default(),
         );
         let (mut num, mut den) = (0.0, 0.0);

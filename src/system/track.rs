@@ -60,36 +60,38 @@ pub struct TrackConfig {
 impl Default for TrackConfig {
     fn default() -> Self {
         TrackConfig {
-            max_gap_s: 0.25,
+            max_gap_s: TrackConfig::MAX_GAP_S,
             default_sd: [0.05, 0.05, 0.10, 0.05, 0.05, 0.20],
             error_model: ErrorModel::DEFAULT,
         }
     }
 }
 
+impl TrackConfig {
+    /// The default `max_gap_s`: a few records of a 10–100 Hz solution; a slower logger
+    /// needs more (`[gnss] max_gap_s`), with the interpolation error that comes with it.
+    pub const MAX_GAP_S: f64 = 0.25;
+}
+
+impl From<ErrorModel> for TrackConfig {
+    fn from(error_model: ErrorModel) -> Self {
+        TrackConfig {
+            error_model,
+            ..TrackConfig::default()
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub enum TrackError {
+    /// No usable record (none given, or every one dropped).
     Empty,
-    /// A non-finite value (or a non-positive / non-finite sd) in record `index`.
-    NonFinite {
-        index: usize,
-    },
-    /// Record `index` is not later than the one before it.
-    NotIncreasing {
-        index: usize,
-    },
 }
 
 impl std::fmt::Display for TrackError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            TrackError::Empty => write!(f, "no GPS/INS records"),
-            TrackError::NonFinite { index } => {
-                write!(f, "GPS/INS record {index}: non-finite value or invalid sd")
-            }
-            TrackError::NotIncreasing { index } => {
-                write!(f, "GPS/INS record {index}: time not increasing")
-            }
+            TrackError::Empty => write!(f, "no usable GPS/INS records"),
         }
     }
 }
@@ -162,6 +164,8 @@ pub struct GpsInsTrack {
     tangent: Tangent,
     nodes: Vec<Node>,
     cfg: TrackConfig,
+    /// Records left out: a non-finite value or sd, or a time not after the last kept.
+    dropped: usize,
 }
 
 impl GpsInsTrack {
@@ -180,17 +184,17 @@ impl GpsInsTrack {
     }
 
     /// A track in a given n (a live run builds short tracks as records arrive, all in the
-    /// frame of its first one).
+    /// frame of its first one). A record with a non-finite value or sd, or whose time is
+    /// not after the last kept one's (a duplicate, a clock stepped back), is left out and
+    /// counted ([`dropped`](Self::dropped)), as the live window does: one bad line must
+    /// not cost the whole run its step 2.
     pub fn in_frame(
         records: &[GpsIns],
         cfg: TrackConfig,
         tangent: Tangent,
     ) -> Result<Self, TrackError> {
-        if records.is_empty() {
-            return Err(TrackError::Empty);
-        }
         let mut nodes = Vec::with_capacity(records.len());
-        for (index, r) in records.iter().enumerate() {
+        for r in records {
             let vals = [
                 r.t,
                 r.lat_deg,
@@ -203,11 +207,9 @@ impl GpsInsTrack {
             let sd = r.sd.unwrap_or(cfg.default_sd);
             if vals.iter().any(|x| !x.is_finite())
                 || sd.iter().any(|s| !(s.is_finite() && *s > 0.0))
+                || nodes.last().is_some_and(|n: &Node| !(r.t > n.t))
             {
-                return Err(TrackError::NonFinite { index });
-            }
-            if nodes.last().is_some_and(|n: &Node| !(r.t > n.t)) {
-                return Err(TrackError::NotIncreasing { index });
+                continue;
             }
             let (roll, pitch, heading) = (
                 r.roll_deg.to_radians(),
@@ -235,11 +237,30 @@ impl GpsInsTrack {
                 ],
             });
         }
+        if nodes.is_empty() {
+            return Err(TrackError::Empty);
+        }
         Ok(GpsInsTrack {
             tangent,
+            dropped: records.len() - nodes.len(),
             nodes,
             cfg,
         })
+    }
+
+    /// How many records [`in_frame`](Self::in_frame) left out.
+    pub fn dropped(&self) -> usize {
+        self.dropped
+    }
+
+    /// The median time between consecutive records (s); 0 for a single record.
+    pub fn median_interval(&self) -> f64 {
+        let mut d: Vec<f64> = self.nodes.windows(2).map(|w| w[1].t - w[0].t).collect();
+        if d.is_empty() {
+            return 0.0;
+        }
+        let mid = d.len() / 2;
+        *d.select_nth_unstable_by(mid, f64::total_cmp).1
     }
 
     /// n: the NED tangent frame at the first record.
@@ -275,7 +296,10 @@ impl GpsInsTrack {
             let a = &n[0];
             return Some(self.sample(t, a.pos, a.q, a.lat, a.lon, a.roll, a.pitch, a.sd, [0.0; 6]));
         }
-        let i = (n.partition_point(|x| x.t <= t).max(1) - 1).min(n.len() - 2);
+        let mut i = (n.partition_point(|x| x.t <= t).max(1) - 1).min(n.len() - 2);
+        if t == n[i].t && i >= 1 && n[i + 1].t - n[i].t > self.cfg.max_gap_s {
+            i -= 1; // at a record that a gap follows: the interval before it has it too
+        }
         let (a, b) = (&n[i], &n[i + 1]);
         let h = b.t - a.t;
         if h > self.cfg.max_gap_s {
@@ -356,10 +380,16 @@ impl GpsInsTrack {
                     4 => x.pitch,
                     _ => x.heading,
                 };
-                let diff = |p: &Node, q: &Node| wrap_pi(ang(q) - ang(p));
-                let d2 = diff(&n[i + 1], &n[i + 2]) - diff(&n[i - 1], a);
-                let noise =
-                    (n[i - 1].sd[c].powi(2) + sa * sa + sb * sb + n[i + 2].sd[c].powi(2)).sqrt();
+                // the change of the angular rate across the interval, times its length:
+                // the second difference for even spacing, and no kink where the records
+                // are merely uneven (a record missing)
+                let rate = |p: &Node, q: &Node| wrap_pi(ang(q) - ang(p)) / (q.t - p.t);
+                let (hp, hn) = (a.t - n[i - 1].t, n[i + 2].t - b.t);
+                let d2 = h * (rate(b, &n[i + 2]) - rate(&n[i - 1], a));
+                let noise = h
+                    * ((n[i - 1].sd[c].powi(2) + sa * sa) / (hp * hp)
+                        + (sb * sb + n[i + 2].sd[c].powi(2)) / (hn * hn))
+                        .sqrt();
                 if d2.abs() > 3.0 * noise {
                     interp[c] = u * (1.0 - u) * d2.abs();
                 }
@@ -386,7 +416,7 @@ impl GpsInsTrack {
             q,
             a.lat + u * (b.lat - a.lat),
             a.lon + u * dlon,
-            a.roll + u * (b.roll - a.roll),
+            wrap_pi(a.roll + u * wrap_pi(b.roll - a.roll)),
             a.pitch + u * (b.pitch - a.pitch),
             sd,
             interp,
