@@ -228,10 +228,14 @@ pub struct Estimator<C: CameraModel> {
     /// `base_state`: where the next epoch's passes start.
     base: Srif,
     base_state: State<C>,
-    /// Paper mode: the last epoch's accepted rows, held for this epoch's passes.
+    /// Paper mode: the last epoch's accepted rows, held for this epoch's passes, and
+    /// that epoch (their pose pair is it and the one before).
     held_rows: Box<heapless::Vec<Row, MAX_EPOCH_ROWS>>,
+    held_epoch: u32,
     /// Paper mode: this epoch's rows are held for the next.
     paper_hold: bool,
+    /// Paper mode: the passes re-linearised held rows (`Part::Again` is theirs).
+    paper_again: bool,
     /// Where the last linearisation was made (the passes' Gram matrices belong there).
     lin_state: State<C>,
     /// The calibration and its marginal square-root information that the epoch's new
@@ -278,7 +282,9 @@ impl<C: CameraModel> Estimator<C> {
             base: srif.clone(),
             base_state: state.clone(),
             held_rows: Box::default(),
+            held_epoch: 0,
             paper_hold: false,
+            paper_again: false,
             lin_state: state.clone(),
             before_new: (state.cal.clone(), SMatrix::zeros()),
             pre_srif: srif.clone(),
@@ -435,6 +441,8 @@ impl<C: CameraModel> Estimator<C> {
                 ..EpochStats::default()
             };
             stats.tracks.invalid = rows.len();
+            // nothing new: a drift test of this epoch must see no innovation
+            self.before_new = (self.state.cal.clone(), self.calib_sqrt_information());
             return EpochReport {
                 stats,
                 pose: last.pose,
@@ -786,7 +794,7 @@ impl<C: CameraModel> Estimator<C> {
                 self.tracks.in_pass() > nf,
                 self.scratch.hold[..nf].contains(&true),
             ),
-            Mode::Paper => (!self.held_rows.is_empty(), self.paper_hold),
+            Mode::Paper => (self.paper_again, self.paper_hold),
         };
         let lin = self.lin_state.minus(&self.pre_state);
         if again && !diverged {
@@ -816,7 +824,9 @@ impl<C: CameraModel> Estimator<C> {
         self.base_state.clone_from(&self.state);
         if self.cfg.mode == Mode::Paper {
             self.held_rows.clear();
+            self.paper_again = false;
             if held {
+                self.held_epoch = self.state.slots[self.state.slots.len() - 1].epoch;
                 let gate = self.gate(2);
                 for (i, r) in rows.iter().enumerate() {
                     if self.scratch.status[i].is_none() && self.scratch.chi2[i] <= gate {
@@ -991,28 +1001,27 @@ impl<C: CameraModel> Estimator<C> {
     fn paper_pass(&mut self, rows: &[Row], first: bool) -> EpochStats {
         let mut st = EpochStats::default();
         let n = self.state.slots.len();
-        if !self.consecutive(1) {
-            return st;
-        }
-        // the held rows: of the pose pair before, when it is still in the window
-        let nh = if self.consecutive(2)
-            && self
-                .held_rows
-                .first()
-                .is_some_and(|r| r.epoch == self.state.slots[n - 2].epoch)
-        {
-            self.held_rows.len()
-        } else {
+        // the epoch's rows when its pose pair is consecutive; the held ones while their
+        // pair is in the window (also across a gap after them)
+        let own = if self.consecutive(1) { rows.len() } else { 0 };
+        let held_pair = (!self.held_rows.is_empty())
+            .then(|| {
+                self.held_epoch
+                    .checked_sub(1)
+                    .and_then(|e| self.state.slots_of(e, 2))
+            })
+            .flatten();
+        if held_pair.is_none() {
             self.held_rows.clear(); // their poses are gone: nothing to re-linearise
-            0
-        };
-        let nr_all = rows.len() + nh;
+        }
+        let nh = self.held_rows.len();
+        self.paper_again = nh > 0;
+        let nr_all = own + nh;
         let mut nr = 0;
         for i in 0..nr_all {
-            let (r, a, b) = if i < rows.len() {
-                (rows[i], n - 2, n - 1)
-            } else {
-                (self.held_rows[i - rows.len()], n - 3, n - 2)
+            let (r, a, b) = match held_pair {
+                Some(h) if i >= own => (self.held_rows[i - own], h, h + 1),
+                _ => (rows[i], n - 2, n - 1),
             };
             let (prev, cur) = (self.state.slots[a], self.state.slots[b]);
             let z: Pixels = core::array::from_fn(|j| if j < 4 { r.cur[j] } else { r.prev[j - 4] });
@@ -1052,12 +1061,12 @@ impl<C: CameraModel> Estimator<C> {
         self.scratch.sre_gram.clear();
         self.scratch.held_sre_gram.clear();
         for i in 0..nr_all {
-            let own = i < rows.len();
+            let is_own = i < own;
             let refused = match self.scratch.status[i] {
                 Some(e) => Some(e),
                 None => (self.scratch.chi2[i] > gate).then_some(Reject::Gate),
             };
-            if !own {
+            if !is_own {
                 st.cost += if refused.is_some() {
                     gate
                 } else {
@@ -1077,7 +1086,7 @@ impl<C: CameraModel> Estimator<C> {
             }
             if refused.is_none() {
                 let sc = &mut *self.scratch;
-                if own {
+                if is_own {
                     &mut sc.sre_gram
                 } else {
                     &mut sc.held_sre_gram
@@ -1087,26 +1096,28 @@ impl<C: CameraModel> Estimator<C> {
             }
         }
         let sc = &mut *self.scratch;
-        let own = if self.paper_hold {
-            sc.parts[Part::Held as usize].fill(0.0);
-            &mut sc.parts[Part::Held as usize]
-        } else {
-            &mut sc.gram
-        };
-        sc.sre_gram
-            .add_to(own, pose(n - 2), pose(n - 1), self.state.slots[n - 2].fixed);
-        if self.paper_hold {
-            sc.gram += &sc.parts[Part::Held as usize];
+        if own > 0 {
+            let part = if self.paper_hold {
+                sc.parts[Part::Held as usize].fill(0.0);
+                &mut sc.parts[Part::Held as usize]
+            } else {
+                &mut sc.gram
+            };
+            sc.sre_gram.add_to(
+                part,
+                pose(n - 2),
+                pose(n - 1),
+                self.state.slots[n - 2].fixed,
+            );
+            if self.paper_hold {
+                sc.gram += &sc.parts[Part::Held as usize];
+            }
         }
-        if nh > 0 {
+        if let Some(h) = held_pair.filter(|_| nh > 0) {
             let again = &mut sc.parts[Part::Again as usize];
             again.fill(0.0);
-            sc.held_sre_gram.add_to(
-                again,
-                pose(n - 3),
-                pose(n - 2),
-                self.state.slots[n - 3].fixed,
-            );
+            sc.held_sre_gram
+                .add_to(again, pose(h), pose(h + 1), self.state.slots[h].fixed);
             sc.gram += &sc.parts[Part::Again as usize];
         }
         st

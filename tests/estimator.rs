@@ -419,3 +419,50 @@ fn held_tracks_take_the_filter_to_the_batch_solution() {
         gap[1]
     );
 }
+
+/// Σ ln|diag| of an upper-triangular square-root information: its log-determinant / 2.
+fn log_det(r: &nalgebra::SMatrix<f64, CALIB_DIM, CALIB_DIM>) -> f64 {
+    (0..CALIB_DIM).map(|i| r[(i, i)].abs().ln()).sum()
+}
+
+/// An epoch missing (a dropped frame) after one whose measurements are held: they are
+/// re-linearised and kept all the same, so the calibration's information does not fall
+/// (paper mode dropped them with the gap: −0.70 in log-determinant / 2 at seed 3), and
+/// the estimate "before the new measurements" of the epoch after the gap is the last
+/// epoch's, not it plus stale rows counted twice. An epoch delivered again changes
+/// nothing, and its drift test sees no innovation.
+#[test]
+fn an_epoch_gap_or_repeat_loses_no_held_measurements() {
+    let o = SimOptions {
+        epochs: 30,
+        points_per_epoch: 200,
+        ..SimOptions::paper(3)
+    };
+    let (ds, _) = simulate_with_truth(&o);
+    for mode in [Mode::Paper, Mode::Full] {
+        let mut est = srecal::estimator::Estimator::new(
+            nominal_calibration(&ds),
+            config(&ds, mode, &PriorSigmas::default()),
+        );
+        let mut after = vec![f64::NAN; ds.epochs.len()];
+        for e in ds.epochs.iter().filter(|e| e.index != 21) {
+            est.process(e.index, ds.rows_of(e.index));
+            after[e.index as usize] = log_det(&est.calib_sqrt_information());
+            if e.index == 22 {
+                let before = log_det(est.before_new_measurements().1);
+                println!(
+                    "{mode:?}: after 20 {:.3}, after 22 {:.3}, before 22's new {before:.3}",
+                    after[20], after[22]
+                );
+                assert!(after[22] > after[20] - 0.05, "{mode:?}: information lost");
+                assert!((before - after[20]).abs() < 0.004, "{mode:?}: {before}");
+            }
+        }
+        let last = ds.epochs.last().unwrap().index;
+        let cal = est.calibration().clone();
+        est.process(last, ds.rows_of(last));
+        assert_eq!(calib_diff(&cal, est.calibration()), vec![0.0; CALIB_DIM]);
+        let (b, _) = est.before_new_measurements();
+        assert_eq!(calib_diff(&cal, b), vec![0.0; CALIB_DIM], "{mode:?}");
+    }
+}
