@@ -5,7 +5,7 @@ use crate::calib::{Nominal, StereoCalibration};
 use crate::calibrator::{Calibrator, DriftConfig};
 use crate::capture::dataset::{DatasetSource, Side as DsSide, write_image};
 use crate::capture::synthetic::{self, Pacing, PairOptions, SyntheticConfig};
-use crate::capture::v4l2::V4l2Source;
+use crate::capture::v4l2::{Reconnecting, V4l2Source};
 use crate::capture::{CaptureError, FrameBuf, FrameMeta, FrameSource};
 use crate::config::{CameraDevice, Config};
 use crate::dataset::{Dataset, DatasetInfo, Epoch as DsEpoch, GpsIns};
@@ -86,11 +86,22 @@ fn open_cameras(cfg: &Config) -> Result<(Box<dyn FrameSource>, Box<dyn FrameSour
         .map_err(|e| e.to_string())?;
         return Ok((Box::new(a), Box::new(b)));
     }
-    let open = |c: &CameraDevice, side: &str| {
-        V4l2Source::open(c).map_err(|e| format!("cameras.{side}: {e}"))
+    // a camera that re-enumerates (a brown-out, EMI on the USB) comes back: without
+    // this its capture would wait on the dead device for ever, CAMERA_TIMEOUT raised
+    let open = |c: &CameraDevice, side: &str| -> Result<Box<dyn FrameSource>> {
+        let first = V4l2Source::open(c).map_err(|e| format!("cameras.{side}: {e}"))?;
+        let c = c.clone();
+        Ok(Box::new(Reconnecting::with_source(
+            first,
+            CAMERA_RETRY,
+            move || V4l2Source::open(&c),
+        )))
     };
-    Ok((Box::new(open(l, "left")?), Box::new(open(r, "right")?)))
+    Ok((open(l, "left")?, open(r, "right")?))
 }
+
+/// How often an unplugged camera is looked for again.
+const CAMERA_RETRY: Duration = Duration::from_millis(500);
 
 /// Waits for the end of a replay or for SIGINT/SIGTERM, then joins.
 fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {

@@ -450,6 +450,26 @@ fn reconnecting_comes_back_after_an_unplug() {
     assert_eq!(controls.lock().unwrap().len(), 2);
 }
 
+/// The daemon's cameras: opened at start-up by the caller, brought back by `open`.
+#[test]
+fn reconnecting_from_an_open_source_reopens_only_after_an_unplug() {
+    let opens = Arc::new(AtomicUsize::new(0));
+    let first = Synthetic::new(small()).unwrap();
+    let control = first.control();
+    let o = opens.clone();
+    let mut src = Reconnecting::with_source(first, Duration::from_millis(10), move || {
+        o.fetch_add(1, Ordering::SeqCst);
+        Synthetic::new(small())
+    });
+    let mut buf = FrameBuf::default();
+    assert!(src.is_connected());
+    assert_eq!(src.next_frame(&mut buf, T).unwrap().sequence, 0);
+    assert_eq!((opens.load(Ordering::SeqCst), src.reconnects()), (0, 0));
+    control.set_unplugged(true);
+    assert_eq!(src.next_frame(&mut buf, T).unwrap().sequence, 0);
+    assert_eq!((opens.load(Ordering::SeqCst), src.reconnects()), (1, 1));
+}
+
 #[test]
 fn probe_camera_on_a_missing_device_fails_with_the_reason() {
     let bin = env!("CARGO_BIN_EXE_srecal");

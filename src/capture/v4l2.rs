@@ -670,6 +670,15 @@ impl<S: FrameSource, F: FnMut() -> Result<S, CaptureError> + Send> Reconnecting<
         }
     }
 
+    /// Starts with `source`, opened by the caller (so that a wrong device fails at
+    /// start-up with its reason instead of being retried for ever); `open` brings it back.
+    pub fn with_source(source: S, retry_every: Duration, open: F) -> Self {
+        let mut r = Self::new(source.name().to_string(), retry_every, open);
+        r.source = Some(source);
+        r.opened = 1;
+        r
+    }
+
     pub fn is_connected(&self) -> bool {
         self.source.is_some()
     }
