@@ -103,7 +103,8 @@ fn open_cameras(cfg: &Config) -> Result<(Box<dyn FrameSource>, Box<dyn FrameSour
 /// How often an unplugged camera is looked for again.
 const CAMERA_RETRY: Duration = Duration::from_millis(500);
 
-/// Waits for the end of a replay or for SIGINT/SIGTERM, then joins.
+/// Waits for the end of a replay or for SIGINT/SIGTERM, then joins. A stage that
+/// panicked makes it an error (a non-zero exit: systemd's `Restart=on-failure`).
 fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
     let stop = p.stop_flag();
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -121,7 +122,15 @@ fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
         std::thread::sleep(Duration::from_millis(100));
     }
     p.stop();
-    Ok(p.join())
+    let summary = p.join();
+    if summary.failed.is_empty() {
+        return Ok(summary);
+    }
+    Err(format!(
+        "{summary}\nthe {} stage failed (its panic is above): stopped with an error, so that \
+         the service manager restarts srecal",
+        summary.failed.join(", ")
+    ))
 }
 
 /// `srecal run`: the cameras and the GPS/INS receiver of the configuration, until

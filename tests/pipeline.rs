@@ -630,3 +630,90 @@ fn board_profiles_are_valid_configurations() {
         assert!(unit.lines().any(|l| l == key), "srecal.service lacks {key}");
     }
 }
+
+/// Panics at epoch 3 (a bug in a stage, simulated).
+struct PanickingFeatures;
+
+impl srecal::pipeline::FeatureInput for PanickingFeatures {
+    fn rows(&mut self, epoch: &srecal::pipeline::Epoch, _: &mut Vec<srecal::dataset::Row>) {
+        assert!(epoch.index < 3, "a bug in the feature stage");
+    }
+}
+
+/// A camera whose driver code panics after five frames.
+struct PanickingCamera(Box<dyn srecal::capture::FrameSource>, u32);
+
+impl srecal::capture::FrameSource for PanickingCamera {
+    fn next_frame(
+        &mut self,
+        buf: &mut srecal::capture::FrameBuf,
+        timeout: Duration,
+    ) -> Result<srecal::capture::FrameMeta, srecal::capture::CaptureError> {
+        self.1 += 1;
+        assert!(self.1 <= 5, "a bug in the capture stage");
+        self.0.next_frame(buf, timeout)
+    }
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+}
+
+/// A stage that panics stops the whole pipeline, which says which one: without that a
+/// run missing its feature stage or a camera thread published stale documents for ever
+/// and ended "successfully" (exit 0: no restart by the service manager).
+#[test]
+fn a_stage_that_panics_stops_the_pipeline_and_is_named() {
+    for (camera_panics, stage) in [(false, "features"), (true, "capture-left")] {
+        let (left, right) = synthetic::pair(
+            SyntheticConfig {
+                width: 160,
+                height: 120,
+                fps: 20.0,
+                pacing: Pacing::RealTime,
+                start_ns: None,
+                ..SyntheticConfig::default()
+            },
+            PairOptions {
+                offset_ns: 300_000,
+                jitter_ns: 200_000,
+                disparity_px: 4,
+            },
+        )
+        .unwrap();
+        let left: Box<dyn srecal::capture::FrameSource> = if camera_panics {
+            Box::new(PanickingCamera(Box::new(left), 0))
+        } else {
+            Box::new(left)
+        };
+        let features: Box<dyn srecal::pipeline::FeatureInput> = if camera_panics {
+            Box::new(srecal::pipeline::NoFeatures)
+        } else {
+            Box::new(PanickingFeatures)
+        };
+        let (tx, rx) = crossbeam_channel::unbounded();
+        let p = Pipeline::start(
+            Inputs {
+                left,
+                right: Box::new(right),
+                gnss: GnssInput::None,
+                features,
+                calibrator: srecal::daemon::calibrator(&Config::default(), None),
+                sink: Box::new(ChannelSink(tx)),
+                persistence: None,
+                nav_tap: None,
+            },
+            Settings {
+                frame_size: (160, 120),
+                ..Settings::default()
+            },
+        );
+        let t0 = Instant::now();
+        while !p.is_finished() && t0.elapsed() < Duration::from_secs(10) {
+            thread::sleep(Duration::from_millis(20));
+        }
+        assert!(p.is_finished(), "{stage}: the pipeline ran on without it");
+        let summary = p.join();
+        assert_eq!(summary.failed, vec![stage.to_string()]);
+        drop(rx);
+    }
+}

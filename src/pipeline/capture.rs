@@ -22,9 +22,10 @@ pub(super) fn spawn(
     let shared = shared.clone();
     let timeout = settings.camera_timeout;
     let blocking = settings.backpressure == Backpressure::Block;
-    thread::Builder::new()
-        .name(format!("capture-{}", side.name()))
-        .spawn(move || {
+    super::spawn_stage(
+        format!("capture-{}", side.name()),
+        shared.clone(),
+        move || {
             run(
                 side,
                 source.as_mut(),
@@ -34,8 +35,8 @@ pub(super) fn spawn(
                 timeout,
                 blocking,
             )
-        })
-        .expect("cannot spawn a capture thread")
+        },
+    )
 }
 
 fn run(

@@ -14,7 +14,7 @@ use crate::report::document;
 use crossbeam_channel::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::thread::{self, JoinHandle};
+use std::thread::JoinHandle;
 
 /// The state file of a run ([`crate::persist::Session`]).
 pub type Persistence = crate::persist::Session;
@@ -30,43 +30,40 @@ pub(super) fn spawn(
 ) -> JoinHandle<()> {
     let shared = shared.clone();
     let every = settings.status_every;
-    thread::Builder::new()
-        .name("estimator".into())
-        .spawn(move || {
-            let mut last: Option<Document> = None;
-            loop {
-                match rx.recv_timeout(every) {
-                    Ok(f) => {
-                        let _busy = shared.beats.busy(Stage::Estimator);
-                        let doc = epoch(&mut cal, &f, &shared);
-                        rows.put(f.rows);
-                        let received_ns = f.received_ns;
-                        if let Some(p) = persist.as_mut() {
-                            let _ = p.after_epoch(&doc, cal.estimator(), cal.system_estimator());
-                        }
-                        shared.counters.documents.fetch_add(1, Ordering::Relaxed);
-                        publish(&out, &shared, doc.clone(), received_ns);
-                        last = Some(doc);
+    super::spawn_stage("estimator", shared.clone(), move || {
+        let mut last: Option<Document> = None;
+        loop {
+            match rx.recv_timeout(every) {
+                Ok(f) => {
+                    let _busy = shared.beats.busy(Stage::Estimator);
+                    let doc = epoch(&mut cal, &f, &shared);
+                    rows.put(f.rows);
+                    let received_ns = f.received_ns;
+                    if let Some(p) = persist.as_mut() {
+                        let _ = p.after_epoch(&doc, cal.estimator(), cal.system_estimator());
                     }
-                    Err(RecvTimeoutError::Timeout) => {
-                        let doc = status(&cal, last.as_ref(), shared.flags.take());
-                        shared
-                            .counters
-                            .status_documents
-                            .fetch_add(1, Ordering::Relaxed);
-                        // a status document is not a frame's output: no latency sample
-                        publish(&out, &shared, doc, 0);
-                    }
-                    Err(RecvTimeoutError::Disconnected) => break,
+                    shared.counters.documents.fetch_add(1, Ordering::Relaxed);
+                    publish(&out, &shared, doc.clone(), received_ns);
+                    last = Some(doc);
                 }
-            }
-            if let (Some(p), Some(doc)) = (persist.as_mut(), last.as_ref()) {
-                if p.save_now(doc, cal.estimator(), cal.system_estimator()) {
-                    eprintln!("srecal: state saved to {}", p.path().display());
+                Err(RecvTimeoutError::Timeout) => {
+                    let doc = status(&cal, last.as_ref(), shared.flags.take());
+                    shared
+                        .counters
+                        .status_documents
+                        .fetch_add(1, Ordering::Relaxed);
+                    // a status document is not a frame's output: no latency sample
+                    publish(&out, &shared, doc, 0);
                 }
+                Err(RecvTimeoutError::Disconnected) => break,
             }
-        })
-        .expect("cannot spawn the estimator stage")
+        }
+        if let (Some(p), Some(doc)) = (persist.as_mut(), last.as_ref()) {
+            if p.save_now(doc, cal.estimator(), cal.system_estimator()) {
+                eprintln!("srecal: state saved to {}", p.path().display());
+            }
+        }
+    })
 }
 
 fn epoch(cal: &mut Calibrator, f: &Features, shared: &Shared) -> Document {

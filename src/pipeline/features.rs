@@ -9,7 +9,7 @@ use crate::capture::FrameBuf;
 use crate::dataset::Row;
 use crossbeam_channel::Receiver;
 use std::sync::Arc;
-use std::thread::{self, JoinHandle};
+use std::thread::JoinHandle;
 
 /// Where an epoch's rows come from.
 pub trait FeatureInput: Send {
@@ -54,41 +54,38 @@ pub(super) fn spawn(
     shared: &Arc<Shared>,
 ) -> JoinHandle<()> {
     let shared = shared.clone();
-    thread::Builder::new()
-        .name("features".into())
-        .spawn(move || {
-            let c = &shared.counters;
-            while let Ok(epoch) = rx.recv() {
-                let _busy = shared.beats.busy(Stage::Features);
-                // the estimator's queue holds the other row buffers: take its oldest
-                let stolen = || {
-                    out.take_oldest().map(|f| {
-                        c.features_dropped
-                            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        shared.flags.raise(Flag::FramesDropped);
-                        f.rows
-                    })
-                };
-                let mut buf = match rows.get().or_else(stolen) {
-                    Some(b) => b,
-                    None => Vec::with_capacity(crate::tracks::MAX_ROWS),
-                };
-                buf.clear();
-                input.rows(&epoch, &mut buf);
-                let f = Features {
-                    index: epoch.index,
-                    t: epoch.t,
-                    nav: epoch.nav,
-                    rows: buf,
-                    received_ns: epoch.left.received_ns,
-                };
-                frames[0].put(epoch.left.buf);
-                frames[1].put(epoch.right.buf);
-                out.send(f, &c.features_dropped, &shared.stop, |old| {
+    super::spawn_stage("features", shared.clone(), move || {
+        let c = &shared.counters;
+        while let Ok(epoch) = rx.recv() {
+            let _busy = shared.beats.busy(Stage::Features);
+            // the estimator's queue holds the other row buffers: take its oldest
+            let stolen = || {
+                out.take_oldest().map(|f| {
+                    c.features_dropped
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     shared.flags.raise(Flag::FramesDropped);
-                    rows.put(old.rows)
-                });
-            }
-        })
-        .expect("cannot spawn the feature stage")
+                    f.rows
+                })
+            };
+            let mut buf = match rows.get().or_else(stolen) {
+                Some(b) => b,
+                None => Vec::with_capacity(crate::tracks::MAX_ROWS),
+            };
+            buf.clear();
+            input.rows(&epoch, &mut buf);
+            let f = Features {
+                index: epoch.index,
+                t: epoch.t,
+                nav: epoch.nav,
+                rows: buf,
+                received_ns: epoch.left.received_ns,
+            };
+            frames[0].put(epoch.left.buf);
+            frames[1].put(epoch.right.buf);
+            out.send(f, &c.features_dropped, &shared.stop, |old| {
+                shared.flags.raise(Flag::FramesDropped);
+                rows.put(old.rows)
+            });
+        }
+    })
 }

@@ -10,7 +10,7 @@ use crate::sensors::{GnssEvent, ReaderSummary, spawn_reader};
 use crossbeam_channel::{Receiver, TrySendError};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::thread::{self, JoinHandle};
+use std::thread::JoinHandle;
 
 /// A record and the host time it arrived, ns.
 pub(super) struct Stamped {
@@ -43,17 +43,16 @@ pub(super) fn spawn(
             let (reader_tx, reader_rx) = std::sync::mpsc::sync_channel(256);
             let reader = spawn_reader(cfg, reader_tx, shared.stop.clone());
             let shared = shared.clone();
-            threads.push(
-                thread::Builder::new()
-                    .name("gnss-stamp".into())
-                    .spawn(move || {
-                        // ends when the reader does (stop flag): it drops its sender
-                        while let Ok(ev) = reader_rx.recv() {
-                            forward(ev, &tx, &shared);
-                        }
-                    })
-                    .expect("cannot spawn the GNSS forwarder"),
-            );
+            threads.push(super::spawn_stage(
+                "gnss-stamp",
+                shared.clone(),
+                move || {
+                    // ends when the reader does (stop flag): it drops its sender
+                    while let Ok(ev) = reader_rx.recv() {
+                        forward(ev, &tx, &shared);
+                    }
+                },
+            ));
             (Feed { rx, recorded: None }, Some(reader))
         }
     }

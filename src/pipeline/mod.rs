@@ -45,8 +45,9 @@ use crate::capture::{FrameBuf, FrameMeta, FrameSource};
 use crate::dataset::{GpsIns, Row};
 use crate::sensors::{ReaderSummary, SerialConfig};
 use crate::sync::{ClockCounters, MarkCounters, Side};
-use std::sync::Arc;
+use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -218,6 +219,37 @@ pub struct Shared {
     pub counters: Counters,
     pub stop: Arc<AtomicBool>,
     pub beats: watchdog::Beats,
+    /// Stages that panicked (by thread name).
+    pub failed: Mutex<Vec<String>>,
+}
+
+/// Starts a stage on its own thread. A panic in it (its message goes to stderr as
+/// usual) stops the whole pipeline and is recorded in [`Summary::failed`]: a run
+/// without one of its stages would go on publishing stale documents, with nothing to
+/// restart it.
+fn spawn_stage<T, F>(name: impl Into<String>, shared: Arc<Shared>, f: F) -> JoinHandle<T>
+where
+    T: Default + Send + 'static,
+    F: FnOnce() -> T + Send + 'static,
+{
+    let name = name.into();
+    std::thread::Builder::new()
+        .name(name.clone())
+        .spawn(
+            move || match std::panic::catch_unwind(AssertUnwindSafe(f)) {
+                Ok(t) => t,
+                Err(_) => {
+                    shared
+                        .failed
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push(name);
+                    shared.stop.store(true, Ordering::SeqCst);
+                    T::default()
+                }
+            },
+        )
+        .unwrap_or_else(|e| panic!("cannot start a pipeline thread: {e}"))
 }
 
 /// What a run did.
@@ -240,6 +272,8 @@ pub struct Summary {
     pub status_documents: u64,
     pub documents_dropped: u64,
     pub stalls: u64,
+    /// Stages that panicked: the run stopped because of them.
+    pub failed: Vec<String>,
     pub clock: ClockCounters,
     pub marks: MarkCounters,
     pub serial: Option<ReaderSummary>,
@@ -332,6 +366,7 @@ impl Pipeline {
             counters: Counters::default(),
             stop: stop.clone(),
             beats: watchdog::Beats::default(),
+            failed: Mutex::new(Vec::new()),
         });
         let bp = settings.backpressure;
         let (left_lane, left_rx) = lane::lane(4, bp);
@@ -464,6 +499,9 @@ impl Pipeline {
             status_documents: g(&c.status_documents),
             documents_dropped: g(&c.documents_dropped),
             stalls: g(&c.stalls),
+            failed: std::mem::take(
+                &mut *self.shared.failed.lock().unwrap_or_else(|e| e.into_inner()),
+            ),
             clock,
             marks,
             serial,

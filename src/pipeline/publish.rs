@@ -7,7 +7,7 @@ use crate::capture::synthetic::monotonic_ns;
 use crate::document::Document;
 use crossbeam_channel::Receiver;
 use std::sync::Arc;
-use std::thread::{self, JoinHandle};
+use std::thread::JoinHandle;
 
 /// Where documents go.
 pub trait Sink: Send {
@@ -72,22 +72,19 @@ pub(super) fn spawn(
     shared: &Arc<Shared>,
 ) -> JoinHandle<(Vec<u32>, Option<Document>)> {
     let shared = shared.clone();
-    thread::Builder::new()
-        .name("outputs".into())
-        .spawn(move || {
-            let mut latency = Vec::with_capacity(LATENCY_SAMPLES);
-            let mut last = None;
-            while let Ok(p) = rx.recv() {
-                let _busy = shared.beats.busy(Stage::Output);
-                sink.publish(&p.doc);
-                if p.received_ns != 0 && latency.len() < LATENCY_SAMPLES {
-                    let us = monotonic_ns().saturating_sub(p.received_ns) / 1000;
-                    latency.push(us.min(u32::MAX as u64) as u32);
-                }
-                last = Some(p.doc);
+    super::spawn_stage("outputs", shared.clone(), move || {
+        let mut latency = Vec::with_capacity(LATENCY_SAMPLES);
+        let mut last = None;
+        while let Ok(p) = rx.recv() {
+            let _busy = shared.beats.busy(Stage::Output);
+            sink.publish(&p.doc);
+            if p.received_ns != 0 && latency.len() < LATENCY_SAMPLES {
+                let us = monotonic_ns().saturating_sub(p.received_ns) / 1000;
+                latency.push(us.min(u32::MAX as u64) as u32);
             }
-            sink.flush();
-            (latency, last)
-        })
-        .expect("cannot spawn the output stage")
+            last = Some(p.doc);
+        }
+        sink.flush();
+        (latency, last)
+    })
 }

@@ -21,7 +21,7 @@ use crossbeam_channel::{Receiver, Sender, never, select};
 use heapless::Deque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::thread::{self, JoinHandle};
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 pub(super) struct Io {
@@ -39,10 +39,9 @@ pub(super) fn spawn(
 ) -> JoinHandle<(ClockCounters, MarkCounters)> {
     let shared = shared.clone();
     let settings = settings.clone();
-    thread::Builder::new()
-        .name("synchroniser".into())
-        .spawn(move || Sync::new(io, settings, shared).run())
-        .expect("cannot spawn the synchroniser")
+    super::spawn_stage("synchroniser", shared.clone(), move || {
+        Sync::new(io, settings, shared).run()
+    })
 }
 
 /// Where the GPS/INS solutions come from.

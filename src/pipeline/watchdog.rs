@@ -60,28 +60,25 @@ impl Beats {
 pub(super) fn spawn(settings: &Settings, shared: &Arc<Shared>) -> JoinHandle<()> {
     let shared = shared.clone();
     let limit = settings.stall_after.as_nanos() as u64;
-    thread::Builder::new()
-        .name("watchdog".into())
-        .spawn(move || {
-            let mut stalled = [false; 4];
-            while !shared.stop.load(Ordering::Relaxed) {
-                thread::sleep(Duration::from_millis(50));
-                let now = monotonic_ns();
-                for s in STAGES {
-                    let since = shared.beats.busy_since[s as usize].load(Ordering::Relaxed);
-                    let stuck = since != 0 && now.saturating_sub(since) > limit;
-                    if stuck && !stalled[s as usize] {
-                        shared.counters.stalls.fetch_add(1, Ordering::Relaxed);
-                        eprintln!(
-                            "srecal: the {} stage has been stuck on one item for {:.1} s (STAGE_STALLED)",
-                            s.name(),
-                            (now - since) as f64 * 1e-9
-                        );
-                    }
-                    stalled[s as usize] = stuck;
+    super::spawn_stage("watchdog", shared.clone(), move || {
+        let mut stalled = [false; 4];
+        while !shared.stop.load(Ordering::Relaxed) {
+            thread::sleep(Duration::from_millis(50));
+            let now = monotonic_ns();
+            for s in STAGES {
+                let since = shared.beats.busy_since[s as usize].load(Ordering::Relaxed);
+                let stuck = since != 0 && now.saturating_sub(since) > limit;
+                if stuck && !stalled[s as usize] {
+                    shared.counters.stalls.fetch_add(1, Ordering::Relaxed);
+                    eprintln!(
+                        "srecal: the {} stage has been stuck on one item for {:.1} s (STAGE_STALLED)",
+                        s.name(),
+                        (now - since) as f64 * 1e-9
+                    );
                 }
-                shared.flags.set(Flag::Stalled, stalled.iter().any(|s| *s));
+                stalled[s as usize] = stuck;
             }
-        })
-        .expect("cannot spawn the watchdog")
+            shared.flags.set(Flag::Stalled, stalled.iter().any(|s| *s));
+        }
+    })
 }
