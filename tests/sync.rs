@@ -179,6 +179,21 @@ fn stamp_check_sees_steps_not_drops() {
     assert!(jumps[11], "the step at frame 12 (index 11 after the drop)");
 }
 
+/// A free-running camera halving its frame rate (auto-exposure at dusk): one step, then
+/// the new period is learnt; it stepped on every later frame before (299 of 300).
+#[test]
+fn stamp_check_learns_a_new_frame_rate_after_one_step() {
+    let mut s = StampCheck::default();
+    let mut t = 1_000_000_000u64;
+    let mut steps = 0;
+    for k in 0..400u32 {
+        t += if k < 100 { 33_333_333 } else { 66_666_667 } + (k as u64 % 3) * 500_000;
+        steps += s.check(k, t) as u32;
+    }
+    assert_eq!(steps, 1);
+    assert_eq!(s.steps, 1);
+}
+
 #[test]
 fn marks_lock_by_time_then_follow_the_sequence() {
     let mut marks = Marks::new(0.03);

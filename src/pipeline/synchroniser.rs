@@ -195,10 +195,15 @@ impl Sync {
                 .time_steps
                 .fetch_add(1, Ordering::Relaxed);
             self.shared.flags.raise(Flag::TimeSync);
-            eprintln!(
-                "srecal: camera {}: its time stamps stepped (TIME_SYNC)",
-                f.side.name()
-            );
+            // said at the 1st, 10th, 100th…: a camera whose stamps keep stepping must
+            // not flood the journal at its frame rate
+            let n = self.stamps[i].steps;
+            if n == 10u64.pow(n.ilog10()) {
+                eprintln!(
+                    "srecal: camera {}: its time stamps stepped (TIME_SYNC; {n} so far)",
+                    f.side.name()
+                );
+            }
         }
         let pools = &self.pools;
         let counters = &self.shared.counters;

@@ -287,11 +287,15 @@ fn rel_s(a: u64, b: u64) -> f64 {
 }
 
 /// Steps in one camera's time stamps: consecutive frames must be `Δsequence` nominal
-/// periods apart, within a quarter period. The period is learnt from the stamps.
+/// periods apart, within a quarter period. The period is learnt from the stamps; two
+/// intervals in a row at one new period are a change of frame rate (auto-exposure in a
+/// tunnel, a mode switch), which is learnt after one step, not a step every frame.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StampCheck {
     last: Option<(u32, u64)>,
     period_ns: Option<f64>,
+    /// The per-frame interval of the last interval that stepped.
+    stepped_ns: Option<f64>,
     pub steps: u64,
 }
 
@@ -315,12 +319,20 @@ impl StampCheck {
             return false;
         };
         let off = dt - frames as f64 * p;
+        let q = dt / frames as f64;
         if off.abs() > 0.25 * p {
+            let again = self.stepped_ns.take();
+            if again.is_some_and(|c| q > 0.0 && (q - c).abs() <= 0.25 * c) {
+                self.period_ns = Some(q);
+                return false;
+            }
+            self.stepped_ns = Some(q);
             self.steps += 1;
             return true;
         }
+        self.stepped_ns = None;
         // follow slow rate changes
-        self.period_ns = Some(p + 0.05 * (dt / frames as f64 - p));
+        self.period_ns = Some(p + 0.05 * (q - p));
         false
     }
 }
