@@ -654,11 +654,27 @@ impl Session {
             }
             Err(e) => {
                 eprintln!(
-                    "srecal: state {}: {e}; starting from the configured prior",
-                    self.path.display()
+                    "srecal: state {}: {e}; starting from the configured prior{}",
+                    self.path.display(),
+                    self.set_aside()
                 );
                 None
             }
+        }
+    }
+
+    /// Moves a state file that cannot be used out of the way of the next save, so that a
+    /// good calibration refused by a mistaken configuration is not overwritten; says
+    /// where it went (nothing when there was no file).
+    fn set_aside(&self) -> String {
+        if !self.path.exists() {
+            return String::new();
+        }
+        let mut aside = self.path.clone().into_os_string();
+        aside.push(".rejected");
+        match std::fs::rename(&self.path, &aside) {
+            Ok(()) => format!(" (the file is kept as {})", Path::new(&aside).display()),
+            Err(e) => format!(" (cannot keep the file aside: {e}; the next save replaces it)"),
         }
     }
 

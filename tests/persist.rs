@@ -268,7 +268,8 @@ fn a_corrupt_state_file_is_reported_and_the_prior_used() {
     let dir = TempDir::new("persist", "cli-fallback");
     dataset(6, 60).write(&dir.join("ds")).unwrap();
     let state = dir.join("state.json");
-    std::fs::write(&state, "{\"schema\": \"srecal.state/1\", \"epoch\": ").unwrap();
+    let bad = "{\"schema\": \"srecal.state/1\", \"epoch\": ";
+    std::fs::write(&state, bad).unwrap();
     let out = srecal()
         .arg("calibrate")
         .arg(dir.join("ds"))
@@ -290,6 +291,10 @@ fn a_corrupt_state_file_is_reported_and_the_prior_used() {
         line.contains("truncated") && line.contains("starting from the configured prior"),
         "{line}"
     );
+    // the refused file is kept, not overwritten by the next save
+    assert!(line.contains("state.json.rejected"), "{line}");
+    let kept = std::fs::read_to_string(dir.join("state.json.rejected")).unwrap();
+    assert_eq!(kept, bad);
     let first = Document::from_json(&lines(&dir.join("s.jsonl"))[0]).unwrap();
     assert_eq!(first.epoch, 0, "from the start, with the prior");
     // the run ends by saving a good state over the bad one

@@ -717,3 +717,53 @@ fn a_stage_that_panics_stops_the_pipeline_and_is_named() {
         drop(rx);
     }
 }
+
+/// A SIGTERM that reaches the state session before the daemon's own handler is in place
+/// (start-up) stops the pipeline all the same: it was lost, the run went on, and its
+/// periodic saves had stopped.
+#[test]
+fn a_signal_before_the_pipeline_starts_still_stops_it() {
+    let dir = TempDir::new("pipeline", "early-signal");
+    let session = srecal::persist::Session::open(&dir.0.join("state.json"), 0.0).unwrap();
+    signal_hook::low_level::raise(signal_hook::consts::SIGTERM).unwrap();
+    assert!(session.stopping());
+    let (left, right) = synthetic::pair(
+        SyntheticConfig {
+            width: 160,
+            height: 120,
+            fps: 20.0,
+            pacing: Pacing::RealTime,
+            start_ns: None,
+            ..SyntheticConfig::default()
+        },
+        PairOptions {
+            offset_ns: 300_000,
+            jitter_ns: 200_000,
+            disparity_px: 4,
+        },
+    )
+    .unwrap();
+    let (tx, _rx) = crossbeam_channel::unbounded();
+    let p = Pipeline::start(
+        Inputs {
+            left: Box::new(left),
+            right: Box::new(right),
+            gnss: GnssInput::None,
+            features: Box::new(srecal::pipeline::NoFeatures),
+            calibrator: srecal::daemon::calibrator(&Config::default(), None),
+            sink: Box::new(ChannelSink(tx)),
+            persistence: Some(session),
+            nav_tap: None,
+        },
+        Settings {
+            frame_size: (160, 120),
+            ..Settings::default()
+        },
+    );
+    let t0 = Instant::now();
+    while !p.is_finished() && t0.elapsed() < Duration::from_secs(10) {
+        thread::sleep(Duration::from_millis(20));
+    }
+    assert!(p.is_finished(), "the signal was lost");
+    assert!(p.join().failed.is_empty());
+}

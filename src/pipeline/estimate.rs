@@ -42,6 +42,7 @@ pub(super) fn spawn(
                     if let Some(p) = persist.as_mut() {
                         let _ = p.after_epoch(&doc, cal.estimator(), cal.system_estimator());
                     }
+                    signalled(persist.as_ref(), &shared);
                     shared.counters.documents.fetch_add(1, Ordering::Relaxed);
                     publish(&out, &shared, doc.clone(), received_ns);
                     last = Some(doc);
@@ -54,6 +55,7 @@ pub(super) fn spawn(
                         .fetch_add(1, Ordering::Relaxed);
                     // a status document is not a frame's output: no latency sample
                     publish(&out, &shared, doc, 0);
+                    signalled(persist.as_ref(), &shared);
                 }
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -64,6 +66,14 @@ pub(super) fn spawn(
             }
         }
     })
+}
+
+/// The session's SIGINT/SIGTERM stops the pipeline too: one that arrives before the
+/// daemon's own handler is installed (during start-up) must not be lost.
+fn signalled(persist: Option<&Persistence>, shared: &Shared) {
+    if persist.is_some_and(|p| p.stopping()) {
+        shared.stop.store(true, Ordering::SeqCst);
+    }
 }
 
 fn epoch(cal: &mut Calibrator, f: &Features, shared: &Shared) -> Document {
