@@ -302,6 +302,30 @@ fn nav_window_interpolates_and_reports_gaps() {
     assert_eq!(w.at(-1.0), Err(NavGap::TooOld));
 }
 
+/// One solution dated a day ahead, or the receiver's time stepping back: the window
+/// follows the good solutions after a few (it refused every later one before).
+#[test]
+fn nav_window_follows_the_time_line_past_a_misdated_solution() {
+    let mut w = NavWindow::new(0.5);
+    for k in 0..10 {
+        w.push(gi(k as f64 * 0.1, 0.0));
+    }
+    w.push(gi(86_400.9, 0.0));
+    for k in 10..20 {
+        w.push(gi(k as f64 * 0.1, 0.0));
+    }
+    assert!(w.at(1.85).is_ok(), "{:?}", w.at(1.85));
+    assert_eq!(w.out_of_order, 5);
+    for k in 0..10 {
+        w.push(gi(50.0 + k as f64 * 0.1, 0.0)); // a step forward: simply later
+    }
+    for k in 0..10 {
+        w.push(gi(1.0 + k as f64 * 0.1, 0.0)); // and back, from 50.9 to 1.0
+    }
+    assert!(w.at(1.85).is_ok(), "{:?}", w.at(1.85));
+    assert!(w.at(50.5).is_err());
+}
+
 fn rec(source: &'static str) -> Record {
     Record {
         source,
@@ -355,4 +379,17 @@ fn timeline_and_assembler_join_nmea_position_and_pashr_attitude() {
         Timeline::default().gps_time(&pashr).is_none(),
         "undated, no day known"
     );
+    // 23:59:59.95 arriving after a dated 00:00:00.00 belongs to the day before
+    let midnight = 1_797_206_400.0; // 2026-12-14T00:00:00Z
+    let mut tl = Timeline::default();
+    let dated = Record {
+        t: Some(midnight),
+        ..gga
+    };
+    let g0 = tl.gps_time(&dated).unwrap();
+    let late = Record {
+        t: Some(86_399.95),
+        ..pashr
+    };
+    assert!((tl.gps_time(&late).unwrap() - (g0 - 0.05)).abs() < 1e-6);
 }

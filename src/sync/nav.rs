@@ -37,9 +37,12 @@ impl Timeline {
             TimeRef::UtcSod => {
                 let last = self.last_unix?;
                 let mut u = (last / DAY_S).floor() * DAY_S + t;
-                // seconds of day just after midnight belong to the next day
+                // seconds of day just after midnight belong to the next day, and just
+                // before it (a late one after a dated record of the new day) to the last
                 if last - u > DAY_S / 2.0 {
                     u += DAY_S;
+                } else if u - last > DAY_S / 2.0 {
+                    u -= DAY_S;
                 }
                 u
             }
@@ -132,7 +135,13 @@ pub struct NavWindow {
     max_gap_s: f64,
     /// Solutions not later than the previous one (ignored).
     pub out_of_order: u64,
+    in_a_row: u32,
 }
+
+/// Solutions in a row not later than the newest kept that make the window follow them:
+/// the solution's time went back, or the newest kept were dated ahead of it (one
+/// mis-dated record refused every good one after it, for as long as it was ahead).
+const FOLLOW_AFTER: u32 = 5;
 
 impl NavWindow {
     pub fn new(max_gap_s: f64) -> NavWindow {
@@ -140,14 +149,23 @@ impl NavWindow {
             nav: Deque::new(),
             max_gap_s,
             out_of_order: 0,
+            in_a_row: 0,
         }
     }
 
     pub fn push(&mut self, g: GpsIns) {
-        if self.nav.back().is_some_and(|b| !(g.t > b.t)) {
+        let behind = |w: &Self| w.nav.back().is_some_and(|b| !(g.t > b.t));
+        if behind(self) {
             self.out_of_order += 1;
-            return;
+            self.in_a_row += 1;
+            if self.in_a_row < FOLLOW_AFTER {
+                return;
+            }
+            while behind(self) {
+                self.nav.pop_back();
+            }
         }
+        self.in_a_row = 0;
         if self.nav.is_full() {
             self.nav.pop_front();
         }
