@@ -8,7 +8,7 @@ use crate::capture::synthetic::{self, Pacing, PairOptions, SyntheticConfig};
 use crate::capture::v4l2::{Reconnecting, V4l2Source};
 use crate::capture::{CaptureError, FrameBuf, FrameMeta, FrameSource};
 use crate::config::{CameraDevice, Config};
-use crate::dataset::{Dataset, DatasetInfo, Epoch as DsEpoch, GpsIns};
+use crate::dataset::{Dataset, DatasetInfo, Epoch as DsEpoch, GpsIns, Journal, JournalFile};
 use crate::offline::{PriorSigmas, nominal_calibration, system_inputs};
 use crate::pipeline::{
     Backpressure, DatasetRows, Epoch, FeatureInput, GnssInput, Inputs, NoFeatures, NullSink,
@@ -535,8 +535,32 @@ pub struct Recorded {
 struct Recorder {
     dir: PathBuf,
     epochs: Arc<Mutex<Vec<DsEpoch>>>,
+    journal: Synced,
     images: usize,
     errors: Arc<Mutex<(usize, usize)>>,
+}
+
+/// A journal file forced to the disk about once a second (and at its end).
+struct Synced(JournalFile, Instant);
+
+impl Synced {
+    fn new(f: JournalFile) -> Synced {
+        Synced(f, Instant::now())
+    }
+
+    /// After an append: a write error is the caller's, a failed sync only delays.
+    fn tick(&mut self) {
+        if self.1.elapsed() >= Duration::from_secs(1) {
+            let _ = self.0.sync();
+            self.1 = Instant::now();
+        }
+    }
+}
+
+impl Drop for Synced {
+    fn drop(&mut self) {
+        let _ = self.0.sync();
+    }
 }
 
 impl FeatureInput for Recorder {
@@ -555,16 +579,24 @@ impl FeatureInput for Recorder {
             }
         }
         if ok {
+            let epoch = DsEpoch {
+                index: e.index,
+                t: e.t,
+            };
             let mut errs = self.errors.lock().unwrap_or_else(|p| p.into_inner());
             errs.1 = self.images;
+            if let Err(err) = self.journal.0.epoch(&epoch) {
+                if errs.0 == 0 {
+                    eprintln!("srecal: record: epochs.csv: {err}");
+                }
+                errs.0 += 1;
+            }
             drop(errs);
+            self.journal.tick();
             self.epochs
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
-                .push(DsEpoch {
-                    index: e.index,
-                    t: e.t,
-                });
+                .push(epoch);
         }
     }
 }
@@ -597,10 +629,40 @@ pub fn record_from(
         std::fs::create_dir_all(out.join(side))
             .map_err(|e| format!("cannot create {}: {e}", out.join(side).display()))?;
     }
+    let (nl, nr) = nominals(cfg);
+    let info = DatasetInfo {
+        width: cfg.cameras.left.width,
+        height: cfg.cameras.left.height,
+        left: nl,
+        right: nr,
+        pixel_sigma: cfg.estimator.pixel_sigma,
+        baseline_nominal_m: cfg.stereo.baseline_nominal_m,
+        system: cfg.system.nominal(),
+        description: format!("recorded by srecal {} record", env!("CARGO_PKG_VERSION")),
+    };
+    // written as it comes: a crash or a power cut leaves a folder that replays
+    let (epoch_journal, nav_journal) = Journal::create(out, &info)
+        .map_err(|e| format!("cannot start the dataset in {}: {e}", out.display()))?;
     let epochs = Arc::new(Mutex::new(Vec::new()));
     let errors = Arc::new(Mutex::new((0, 0)));
     let (nav_tx, nav_rx) = crossbeam_channel::bounded::<GpsIns>(1024);
-    let nav_thread = std::thread::spawn(move || nav_rx.iter().collect::<Vec<GpsIns>>());
+    let nav_errors = errors.clone();
+    let nav_thread = std::thread::spawn(move || {
+        let mut journal = Synced::new(nav_journal);
+        let mut all = Vec::new();
+        for g in nav_rx.iter() {
+            if let Err(e) = journal.0.gpsins(&g) {
+                let mut errs = nav_errors.lock().unwrap_or_else(|p| p.into_inner());
+                if errs.0 == 0 {
+                    eprintln!("srecal: record: gpsins.csv: {e}");
+                }
+                errs.0 += 1;
+            }
+            journal.tick();
+            all.push(g);
+        }
+        all
+    });
     let p = Pipeline::start(
         Inputs {
             left,
@@ -609,6 +671,7 @@ pub fn record_from(
             features: Box::new(Recorder {
                 dir: out.to_path_buf(),
                 epochs: epochs.clone(),
+                journal: Synced::new(epoch_journal),
                 images: 0,
                 errors: errors.clone(),
             }),
@@ -632,18 +695,8 @@ pub fn record_from(
     let gpsins = nav_thread.join().unwrap_or_default();
     let epochs = std::mem::take(&mut *epochs.lock().unwrap_or_else(|p| p.into_inner()));
     let (write_errors, images) = *errors.lock().unwrap_or_else(|p| p.into_inner());
-    let (nl, nr) = nominals(cfg);
     let ds = Dataset {
-        info: DatasetInfo {
-            width: cfg.cameras.left.width,
-            height: cfg.cameras.left.height,
-            left: nl,
-            right: nr,
-            pixel_sigma: cfg.estimator.pixel_sigma,
-            baseline_nominal_m: cfg.stereo.baseline_nominal_m,
-            system: cfg.system.nominal(),
-            description: format!("recorded by srecal {} record", env!("CARGO_PKG_VERSION")),
-        },
+        info,
         epochs,
         rows: Vec::new(),
         gpsins,

@@ -3,7 +3,7 @@
 use crate::calib::Nominal;
 use crate::document::Document;
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One 4-view correspondence: raw observed pixels (ul, vl, ur, vr) at `epoch` and at
 /// `epoch − 1`.
@@ -180,7 +180,7 @@ impl Dataset {
 
         let mut s = csv_line(EPOCHS_HEADER.iter());
         for e in &self.epochs {
-            s += &format!("{},{}\n", e.index, e.t);
+            s += &epoch_line(e);
         }
         write_atomic(dir, EPOCHS, &s)?;
 
@@ -203,24 +203,9 @@ impl Dataset {
             remove_if_present(&dir.join(GPSINS))?;
         } else {
             let with_sd = self.gpsins.iter().all(|g| g.sd.is_some());
-            let ncols = if with_sd {
-                GPSINS_HEADER.len()
-            } else {
-                GPSINS_MIN
-            };
-            let mut s = csv_line(GPSINS_HEADER[..ncols].iter());
+            let mut s = gpsins_header(with_sd);
             for g in &self.gpsins {
-                let mut v = vec![
-                    g.t,
-                    g.lat_deg,
-                    g.lon_deg,
-                    g.h_m,
-                    g.roll_deg,
-                    g.pitch_deg,
-                    g.heading_deg,
-                ];
-                v.extend(g.sd.filter(|_| with_sd).into_iter().flatten());
-                s += &csv_line(v.iter());
+                s += &gpsins_line(g, with_sd);
             }
             write_atomic(dir, GPSINS, &s)?;
         }
@@ -260,6 +245,115 @@ fn read_optional(dir: &Path, name: &str) -> Result<Option<String>, DatasetError>
             name,
             format!("cannot read {}: {e}", path.display()),
         )),
+    }
+}
+
+fn epoch_line(e: &Epoch) -> String {
+    format!("{},{}\n", e.index, e.t)
+}
+
+fn gpsins_header(with_sd: bool) -> String {
+    let ncols = if with_sd {
+        GPSINS_HEADER.len()
+    } else {
+        GPSINS_MIN
+    };
+    csv_line(GPSINS_HEADER[..ncols].iter())
+}
+
+fn gpsins_line(g: &GpsIns, with_sd: bool) -> String {
+    let mut v = vec![
+        g.t,
+        g.lat_deg,
+        g.lon_deg,
+        g.h_m,
+        g.roll_deg,
+        g.pitch_deg,
+        g.heading_deg,
+    ];
+    v.extend(g.sd.filter(|_| with_sd).into_iter().flatten());
+    csv_line(v.iter())
+}
+
+/// A dataset folder written while it is recorded, so that a recording cut short by a
+/// crash or a power loss leaves a folder that reads back: dataset.toml and tracks.csv
+/// (its header) at once, then epochs.csv and gpsins.csv a line at a time, each line one
+/// `write` (a killed process never leaves half of one; after a power loss the last line
+/// may be torn, which the reader reports by file and line). [`Dataset::write`] at a clean
+/// end replaces every file atomically.
+pub struct Journal;
+
+/// One CSV file of a [`Journal`], appended line by line; created with its first line
+/// (an empty file would not read back).
+pub struct JournalFile {
+    path: PathBuf,
+    file: Option<std::fs::File>,
+    /// gpsins.csv: the sd columns, decided by the first record (None before it).
+    with_sd: Option<bool>,
+    /// Records left out: without sd in a file that has sd columns.
+    pub skipped: usize,
+}
+
+impl Journal {
+    /// Starts the folder `dir` (which must exist): dataset.toml, tracks.csv, and the
+    /// epochs.csv and gpsins.csv journals (gpsins.csv gets its header with the first
+    /// record).
+    pub fn create(dir: &Path, info: &DatasetInfo) -> std::io::Result<(JournalFile, JournalFile)> {
+        write_atomic(dir, INFO, &info_toml(info)?)?;
+        write_atomic(dir, TRACKS, &csv_line(TRACKS_HEADER[..TRACKS_MIN].iter()))?;
+        remove_if_present(&dir.join(GPSINS))?;
+        remove_if_present(&dir.join(TRUTH))?;
+        let mut epochs = JournalFile::new(dir.join(EPOCHS));
+        epochs.append(&csv_line(EPOCHS_HEADER.iter()))?;
+        epochs.with_sd = Some(false);
+        Ok((epochs, JournalFile::new(dir.join(GPSINS))))
+    }
+}
+
+impl JournalFile {
+    fn new(path: PathBuf) -> JournalFile {
+        JournalFile {
+            path,
+            file: None,
+            with_sd: None,
+            skipped: 0,
+        }
+    }
+
+    fn append(&mut self, line: &str) -> std::io::Result<()> {
+        use std::io::Write;
+        let file = match &mut self.file {
+            Some(f) => f,
+            None => self.file.insert(std::fs::File::create(&self.path)?),
+        };
+        file.write_all(line.as_bytes())
+    }
+
+    /// Appends an epoch (epochs.csv).
+    pub fn epoch(&mut self, e: &Epoch) -> std::io::Result<()> {
+        self.append(&epoch_line(e))
+    }
+
+    /// Appends a GPS/INS record (gpsins.csv).
+    pub fn gpsins(&mut self, g: &GpsIns) -> std::io::Result<()> {
+        let with_sd = match self.with_sd {
+            Some(w) => w,
+            None => {
+                let w = g.sd.is_some();
+                self.append(&gpsins_header(w))?;
+                *self.with_sd.insert(w)
+            }
+        };
+        if with_sd && g.sd.is_none() {
+            self.skipped += 1;
+            return Ok(());
+        }
+        self.append(&gpsins_line(g, with_sd))
+    }
+
+    /// Forces what was appended to the disk.
+    pub fn sync(&self) -> std::io::Result<()> {
+        self.file.as_ref().map_or(Ok(()), |f| f.sync_data())
     }
 }
 

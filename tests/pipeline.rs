@@ -602,6 +602,70 @@ fn record_writes_a_dataset_that_replays() {
     assert_eq!(docs.len(), r.epochs);
 }
 
+/// What a crash or a power cut in the middle of a recording leaves is a folder that
+/// reads back, up to its last line: the folder read while the recording still runs
+/// (before, dataset.toml, epochs.csv and gpsins.csv appeared only at the clean end).
+#[test]
+fn a_recording_cut_short_reads_back() {
+    let dir = TempDir::new("pipeline", "record-cut");
+    let clocks = Clocks {
+        host0_ns: monotonic_ns(),
+    };
+    let cam = SyntheticConfig {
+        width: 64,
+        height: 48,
+        fps: 10.0,
+        pacing: Pacing::RealTime,
+        start_ns: None,
+        ..SyntheticConfig::default()
+    };
+    let (left, right) = synthetic::pair(cam, PairOptions::default()).unwrap();
+    let frames = (left.config().start_ns.unwrap(), left.period_ns());
+    let link = dir.0.join("gnss");
+    let _gnss = Receiver::start(&link, clocks, frames);
+    let mut cfg = Config::default();
+    for c in [&mut cfg.cameras.left, &mut cfg.cameras.right] {
+        (c.width, c.height) = (64, 48);
+    }
+    let out = dir.0.join("rec");
+    let o = out.clone();
+    let serial = SerialConfig {
+        path: link,
+        ..SerialConfig::default()
+    };
+    let recording = thread::spawn(move || {
+        srecal::daemon::record_from(
+            &o,
+            &cfg,
+            Box::new(left),
+            Box::new(right),
+            GnssInput::Serial(serial),
+            Some(3.0),
+        )
+    });
+    thread::sleep(Duration::from_millis(1500));
+    // a line being appended this instant may be seen half-written: read again then
+    let mut read = Dataset::read(&out);
+    for _ in 0..3 {
+        if read.is_ok() {
+            break;
+        }
+        thread::sleep(Duration::from_millis(30));
+        read = Dataset::read(&out);
+    }
+    let ds = read.expect("the folder of a recording in progress");
+    assert!(!recording.is_finished(), "read while recording");
+    assert!(
+        ds.epochs.len() >= 5 && ds.gpsins.len() >= 5,
+        "{} {}",
+        ds.epochs.len(),
+        ds.gpsins.len()
+    );
+    let r = recording.join().unwrap().unwrap();
+    assert!(r.epochs > ds.epochs.len() && r.write_errors == 0, "{r:?}");
+    assert_eq!(Dataset::read(&out).unwrap().epochs.len(), r.epochs);
+}
+
 #[test]
 fn board_profiles_are_valid_configurations() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("boards");
