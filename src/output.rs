@@ -125,8 +125,9 @@ struct UnixServer {
 }
 
 enum Sink {
-    Stdout,
-    File(std::fs::File),
+    Stdout(StdoutWriter),
+    /// The file, and whether its last line was cut short (a full disk).
+    File(std::fs::File, bool),
     Udp(UdpSocket),
     Unix(UnixServer),
 }
@@ -134,8 +135,8 @@ enum Sink {
 impl Sink {
     fn name(&self) -> &'static str {
         match self {
-            Sink::Stdout => "stdout",
-            Sink::File(_) => "file",
+            Sink::Stdout(_) => "stdout",
+            Sink::File(..) => "file",
             Sink::Udp(_) => "udp",
             Sink::Unix(_) => "unix",
         }
@@ -162,10 +163,10 @@ impl Outputs {
         }
         let mut sinks = Vec::new();
         if cfg.stdout {
-            sinks.push(Sink::Stdout);
+            sinks.push(Sink::Stdout(StdoutWriter::start()));
         }
         if let Some(p) = &cfg.file {
-            sinks.push(Sink::File(open_file(p)?));
+            sinks.push(Sink::File(open_file(p)?, false));
         }
         if let Some(u) = &cfg.udp {
             sinks.push(Sink::Udp(open_udp(u, cfg.allow_remote)?));
@@ -233,8 +234,11 @@ impl Outputs {
     pub fn flush(&mut self) {
         for i in 0..self.sinks.len() {
             let r = match &mut self.sinks[i] {
-                Sink::Stdout => std::io::stdout().flush(),
-                Sink::File(f) => f.sync_data(),
+                Sink::Stdout(w) => {
+                    w.finish();
+                    Ok(())
+                }
+                Sink::File(f, _) => f.sync_data(),
                 Sink::Udp(_) => Ok(()),
                 Sink::Unix(s) => {
                     s.write_all_consumers(&[], &mut self.stats);
@@ -281,14 +285,80 @@ impl Outputs {
     }
 }
 
+/// Standard output written by a thread of its own through a short queue: a consumer that
+/// stops reading the pipe (or a stuck journald) costs the documents it misses, counted
+/// as `WouldBlock` errors, and never the other outputs or the shutdown.
+struct StdoutWriter {
+    tx: Option<crossbeam_channel::Sender<Vec<u8>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl StdoutWriter {
+    const QUEUE: usize = 64;
+    /// How long the shutdown waits for the queue to drain.
+    const DRAIN: Duration = Duration::from_secs(2);
+
+    fn start() -> StdoutWriter {
+        let (tx, rx) = crossbeam_channel::bounded::<Vec<u8>>(Self::QUEUE);
+        let thread = std::thread::Builder::new()
+            .name("stdout".into())
+            .spawn(move || {
+                let mut out = std::io::stdout();
+                for line in rx {
+                    if out.write_all(&line).and_then(|_| out.flush()).is_err() {
+                        return; // a closed pipe: nothing more can go there
+                    }
+                }
+            })
+            .ok();
+        StdoutWriter {
+            tx: thread.is_some().then_some(tx),
+            thread,
+        }
+    }
+
+    /// At shutdown: what is queued goes out, unless the reader is stuck for
+    /// [`DRAIN`](Self::DRAIN); later documents are refused.
+    fn finish(&mut self) {
+        self.tx = None;
+        let t0 = Instant::now();
+        while self.thread.as_ref().is_some_and(|t| !t.is_finished()) && t0.elapsed() < Self::DRAIN {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn send(&self, line: &[u8]) -> std::io::Result<()> {
+        let Some(tx) = &self.tx else {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::BrokenPipe,
+                "closed",
+            ));
+        };
+        tx.try_send(line.to_vec()).map_err(|e| match e {
+            crossbeam_channel::TrySendError::Full(_) => std::io::Error::new(
+                std::io::ErrorKind::WouldBlock,
+                "not being read: documents dropped",
+            ),
+            crossbeam_channel::TrySendError::Disconnected(_) => {
+                std::io::Error::new(std::io::ErrorKind::BrokenPipe, "closed")
+            }
+        })
+    }
+}
+
 fn write_sink(sink: &mut Sink, line: &[u8], stats: &mut OutputStats) -> std::io::Result<()> {
     match sink {
-        Sink::Stdout => {
-            let mut out = std::io::stdout().lock();
-            out.write_all(line)?;
-            out.flush()
+        Sink::Stdout(w) => w.send(line),
+        Sink::File(f, torn) => {
+            // after a line cut short, end it: the next document is a line of its own
+            if *torn {
+                f.write_all(b"\n")?;
+                *torn = false;
+            }
+            let r = f.write_all(line);
+            *torn = r.is_err();
+            r
         }
-        Sink::File(f) => f.write_all(line),
         Sink::Udp(u) => u.send(line).map(|_| ()),
         Sink::Unix(s) => {
             s.accept(stats);

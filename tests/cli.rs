@@ -243,3 +243,61 @@ fn gnss_decode_reads_stdin() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// `srecal run` whose stdout nobody reads (a stuck consumer, journald): the file output
+/// goes on and SIGTERM still ends the run (before, the file stopped at 51 lines, the
+/// watchdog raised STAGE_STALLED, and SIGTERM left the process hanging).
+#[test]
+fn run_with_an_unread_stdout_keeps_its_other_outputs_and_stops() {
+    let dir = tmp("unread-stdout");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("docs.jsonl");
+    let config = dir.join("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[cameras.left]\ndevice = \"synthetic\"\nwidth = 160\nheight = 120\nfps = 20.0\n\
+             [cameras.right]\ndevice = \"synthetic\"\nwidth = 160\nheight = 120\nfps = 20.0\n\
+             [camera]\nf0 = 171.5\ncx0 = 79.5\ncy0 = 59.5\n\
+             [gnss]\nport = \"{}\"\n\
+             [outputs]\nstdout = true\nfile = \"{}\"\nrate_hz = 100.0\n\
+             [persistence]\nstate_dir = \"{}\"\n",
+            dir.join("no-such-port").display(),
+            file.display(),
+            dir.join("state").display()
+        ),
+    )
+    .unwrap();
+    let mut child = srecal()
+        .arg("run")
+        .arg("--config")
+        .arg(&config)
+        .stdout(Stdio::piped()) // never read
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines = || {
+        std::fs::read_to_string(&file)
+            .map(|s| s.lines().count())
+            .unwrap_or(0)
+    };
+    // 20 documents a second of ≈ 1.6 kB: a 64 kB pipe is full in 2 s
+    std::thread::sleep(std::time::Duration::from_secs(5));
+    let n = lines();
+    assert!(n > 70, "the file output stalled at {n} lines");
+    let pid = child.id() as libc::pid_t;
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let t0 = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > std::time::Duration::from_secs(10) {
+            let _ = child.kill();
+            panic!("still running 10 s after SIGTERM");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
