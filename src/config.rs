@@ -276,7 +276,7 @@ impl Default for Gnss {
             baud: 115_200,
             framing: "8N1".into(),
             flow_control: Flow::None,
-            protocol: vec![Protocol::Nmea],
+            protocol: Protocol::ALL.to_vec(),
             silence_timeout_s: 1.0,
             reconnect_s: 0.5,
             error_correlation_s: match ErrorModel::DEFAULT {
@@ -325,6 +325,7 @@ impl Gnss {
             },
             silence_timeout: Duration::from_secs_f64(self.silence_timeout_s),
             reconnect_every: Duration::from_secs_f64(self.reconnect_s),
+            protocols: self.protocol.clone(),
             ..SerialConfig::default()
         }
     }
@@ -364,23 +365,7 @@ pub enum Flow {
     Hardware,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Protocol {
-    Nmea,
-    Pashr,
-    Novatel,
-}
-
-impl fmt::Display for Protocol {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Protocol::Nmea => "nmea",
-            Protocol::Pashr => "pashr",
-            Protocol::Novatel => "novatel",
-        })
-    }
-}
+pub use crate::gnss::Protocol;
 
 /// `[sync]`: pairing tolerances.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]

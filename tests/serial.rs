@@ -193,6 +193,27 @@ fn records_flow_from_a_pty() {
     eprintln!("{sum:?}");
 }
 
+/// `[gnss] protocol = ["novatel"]`: a SPAN receiver that also sends NMEA gives its
+/// NovAtel solution only (GGA + PASHR were assembled into solutions beside it before).
+#[test]
+fn only_the_configured_message_families_come_through() {
+    let (master, slave, path) = pty();
+    let (tx, rx) = sync_channel(256);
+    let stop = Arc::new(AtomicBool::new(false));
+    let cfg = SerialConfig {
+        protocols: vec![srecal::gnss::Protocol::Novatel],
+        ..config(&path)
+    };
+    let reader = spawn_reader(cfg, tx, stop.clone());
+    let mut writer = Writer::start(master, slave, |_| good_burst());
+    let evs = collect(&rx, Duration::from_millis(800));
+    writer.close();
+    let sum = stop_reader(&stop, reader);
+    assert!(records(&evs, "INSPVAA") >= 5, "{evs:?}");
+    assert_eq!(records(&evs, "GGA") + records(&evs, "PASHR"), 0);
+    assert!(sum.not_configured >= 10, "{sum:?}");
+}
+
 #[test]
 fn garbage_and_nan_are_counted_and_records_still_come() {
     let (master, slave, path) = pty();

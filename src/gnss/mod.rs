@@ -83,6 +83,43 @@ impl Serialize for Tag {
     }
 }
 
+/// The families of messages a receiver sends (`[gnss] protocol`: the ones used).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    Nmea,
+    Pashr,
+    Novatel,
+}
+
+impl Protocol {
+    pub const ALL: [Protocol; 3] = [Protocol::Nmea, Protocol::Pashr, Protocol::Novatel];
+
+    /// The family of a [`Record::source`].
+    pub fn of(source: &str) -> Protocol {
+        if source == "PASHR" {
+            Protocol::Pashr
+        } else if ["INS", "BESTPOS", "MARK"]
+            .iter()
+            .any(|p| source.starts_with(p))
+        {
+            Protocol::Novatel
+        } else {
+            Protocol::Nmea
+        }
+    }
+}
+
+impl std::fmt::Display for Protocol {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Protocol::Nmea => "nmea",
+            Protocol::Pashr => "pashr",
+            Protocol::Novatel => "novatel",
+        })
+    }
+}
+
 /// One decoded GPS/INS message. Fields the message does not carry (or carries empty or
 /// NaN) are `None` and omitted from the JSON, never written as zero. Angles in degrees
 /// (heading clockwise from true north in [0, 360)), lengths in metres, speeds in m/s.

@@ -327,6 +327,13 @@ impl std::fmt::Display for Summary {
         )?;
         if let Some(s) = &self.serial {
             writeln!(f, "serial: {}", s.decoder)?;
+            if s.not_configured > 0 {
+                writeln!(
+                    f,
+                    "serial: {} records of a message family not in [gnss] protocol left out",
+                    s.not_configured
+                )?;
+            }
         }
         write!(
             f,

@@ -12,7 +12,7 @@
 //! - No record for `silence_timeout` (connected or not) gives one [`GnssEvent::Timeout`]
 //!   (GNSS_TIMEOUT); the next record gives [`GnssEvent::Recovered`].
 
-use crate::gnss::{Decoder, Record, Summary};
+use crate::gnss::{Decoder, Protocol, Record, Summary};
 use std::collections::VecDeque;
 use std::io::{self, Read};
 use std::path::PathBuf;
@@ -40,6 +40,8 @@ pub struct SerialConfig {
     pub reconnect_every: Duration,
     /// No record for this long is a GNSS timeout.
     pub silence_timeout: Duration,
+    /// The message families used; records of the others are left out (counted).
+    pub protocols: Vec<Protocol>,
 }
 
 impl Default for SerialConfig {
@@ -55,6 +57,7 @@ impl Default for SerialConfig {
             read_timeout: Duration::from_millis(100),
             reconnect_every: Duration::from_millis(500),
             silence_timeout: Duration::from_secs(1),
+            protocols: Protocol::ALL.to_vec(),
         }
     }
 }
@@ -91,6 +94,8 @@ pub struct ReaderSummary {
     pub disconnects: u64,
     /// `Timeout` events.
     pub timeouts: u64,
+    /// Records of a message family not in `protocols`.
+    pub not_configured: u64,
 }
 
 /// Most status events kept while the consumer lags; older ones are dropped (counted).
@@ -247,6 +252,10 @@ fn run(cfg: &SerialConfig, out: SyncSender<GnssEvent>, stop: &AtomicBool) -> Rea
             match port.read(&mut buf) {
                 Ok(0) => break Some("end of stream (the device hung up)".to_string()),
                 Ok(n) => decoder.push(&buf[..n], |r| {
+                    if !cfg.protocols.contains(&Protocol::of(r.source)) {
+                        sum.not_configured += 1;
+                        return;
+                    }
                     watch.record(&mut sink);
                     sink.record(r);
                 }),
