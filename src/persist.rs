@@ -578,11 +578,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         _ => Path::new("."),
     };
     let tmp = dir.join(format!(".{}.tmp", name.to_string_lossy()));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    drop(f);
-    std::fs::rename(&tmp, path)?;
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()
+    });
+    if let Err(e) = written.and_then(|_| std::fs::rename(&tmp, path)) {
+        let _ = std::fs::remove_file(&tmp); // a full disk must not keep half a copy
+        return Err(e);
+    }
+    // renamed: the new state is in place, only its directory entry may not be on disk yet
     std::fs::File::open(dir)?.sync_all()
 }
 
@@ -711,10 +715,13 @@ impl Session {
                 true
             }
             Err(e) => {
-                if self.save_errors == 0 {
+                // the first failure, and every hundredth after it: a disk that stays full
+                // is said again, not once a run
+                if self.save_errors % 100 == 0 {
                     eprintln!(
-                        "srecal: cannot save the state to {} ({e}); the previous state is kept, further failures are counted",
-                        self.path.display()
+                        "srecal: cannot save the state to {} ({e}); the last state saved stays in place ({} failures so far)",
+                        self.path.display(),
+                        self.save_errors + 1
                     );
                 }
                 self.save_errors += 1;
