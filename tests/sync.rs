@@ -232,6 +232,25 @@ fn marks_lock_by_time_then_follow_the_sequence() {
     assert!(marks.counters().locks >= 2);
 }
 
+/// A mark dated far ahead: after a few refused, the marks follow the real time line again.
+#[test]
+fn marks_follow_the_time_line_past_a_misdated_mark() {
+    let mut marks = Marks::new(0.03);
+    let exposure = |seq: u32| 2000.0 + seq as f64 * 0.1;
+    for seq in 0..5 {
+        marks.push(exposure(seq));
+    }
+    marks.push(exposure(0) + 86_400.0);
+    for seq in 5..20 {
+        marks.push(exposure(seq));
+    }
+    assert_eq!(
+        marks.lookup(18, Some(exposure(18) + 0.004)),
+        MarkMatch::Found(exposure(18))
+    );
+    assert_eq!(marks.counters().invalid, 5);
+}
+
 #[test]
 fn pairs_within_tolerance_and_gives_up_on_lonely_frames() {
     let tol = 2_000_000; // 2 ms

@@ -41,7 +41,13 @@ pub struct Marks {
     lock: Option<i64>,
     tolerance_s: f64,
     counters: MarkCounters,
+    /// Marks refused in a row: after a few, the marks kept are dropped and the new time
+    /// line followed (a mis-dated mark, or the receiver's time stepping back, refused
+    /// every later mark, for as long as it lasted).
+    in_a_row: u32,
 }
+
+const FOLLOW_AFTER: u32 = 5;
 
 impl Marks {
     /// `tolerance_s`: largest distance between a frame's predicted time and its mark;
@@ -53,6 +59,7 @@ impl Marks {
             lock: None,
             tolerance_s,
             counters: MarkCounters::default(),
+            in_a_row: 0,
         }
     }
 
@@ -71,10 +78,20 @@ impl Marks {
             .count
             .checked_sub(1)
             .map(|n| self.ring[(n % RING as u64) as usize]);
-        if !t.is_finite() || last.is_some_and(|l| t <= l) {
+        if !t.is_finite() {
             self.counters.invalid += 1;
             return;
         }
+        if last.is_some_and(|l| t <= l) {
+            self.counters.invalid += 1;
+            self.in_a_row += 1;
+            if self.in_a_row < FOLLOW_AFTER {
+                return;
+            }
+            self.ring = [f64::NAN; RING];
+            self.lock = None;
+        }
+        self.in_a_row = 0;
         self.ring[(self.count % RING as u64) as usize] = t;
         self.count += 1;
         self.counters.marks += 1;
