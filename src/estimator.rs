@@ -471,11 +471,15 @@ impl<C: CameraModel> Estimator<C> {
             }
         };
         self.before_new = (self.state.cal.clone(), self.calib_sqrt_information());
+        // the pose pair that leaves now, given the calibration, from the whole factor:
+        // the base lacks the held measurements, which inform it too
+        let leaving = (self.state.slots.len() == WINDOW)
+            .then(|| self.srif.pose_given_calibration::<12>(pose(0)));
         // the held measurements are linearised again: their rows leave the factor
         let moved = self.state.minus(&self.base_state);
         self.srif.copy_from(&self.base);
         self.srif.shift(&moved);
-        let finalised = self.open_epoch(epoch, rows, needed, &mut stats);
+        let finalised = self.open_epoch(epoch, rows, needed, leaving, &mut stats);
         let rows = &rows[..rows.len().min(MAX_EPOCH_ROWS)];
         self.choose_held(rows);
         self.update(rows, &mut stats);
@@ -623,6 +627,7 @@ impl<C: CameraModel> Estimator<C> {
         epoch: u32,
         rows: &[Row],
         solve: bool,
+        leaving: Option<(SMatrix<f64, 12, 12>, SMatrix<f64, 12, CALIB_DIM>)>,
         stats: &mut EpochStats,
     ) -> Option<FinalPose> {
         let Some(last) = self.state.slots.last().copied() else {
@@ -638,9 +643,8 @@ impl<C: CameraModel> Estimator<C> {
             return None;
         };
         let mut finalised = None;
-        if self.state.slots.len() == WINDOW {
+        if let Some((mut cov, mut sens)) = leaving {
             let (old, next) = (self.state.slots[0], self.state.slots[1]);
-            let (mut cov, mut sens) = self.srif.pose_given_calibration::<12>(pose(0));
             if old.fixed {
                 // the datum is exact: its block is the untouched identity of a fixed slot
                 cov.rows_mut(0, POSE_DIM).fill(0.0);
