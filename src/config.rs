@@ -73,6 +73,9 @@ pub struct CameraDevice {
     pub height: u32,
     pub pixel_format: PixelFormat,
     pub fps: f64,
+    /// How the camera is wired: checked (both alike) and logged. Pairing is by time
+    /// stamp either way, within `sync.pair_tolerance_ms`: free-running cameras need
+    /// about half a frame period there, triggered ones a millisecond.
     pub trigger: Trigger,
 }
 
