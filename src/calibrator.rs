@@ -231,6 +231,15 @@ impl Calibrator {
         self
     }
 
+    /// A resumed, converged calibration is tested for drift from its first epoch: a
+    /// knock while srecal was down must not pass as CALIBRATED through the warm-up
+    /// (with it, a +0.3 px cy shift at the resume stayed CALIBRATED, 7σ off, for 14
+    /// epochs: `tests/persist.rs`).
+    pub fn resumed(mut self) -> Self {
+        self.drift.skip_warmup();
+        self
+    }
+
     /// Replaces step 2's estimator (a resumed one); no effect without step 2's inputs.
     pub fn with_system_estimator(mut self, estimator: SystemEstimator) -> Self {
         if let Some(s2) = self.step2.as_mut() {

@@ -143,6 +143,14 @@ impl<const N: usize, const G: usize> ScoreTest<N, G> {
     pub fn reset(&mut self) {
         self.history = [History::default(); G];
     }
+
+    /// Test from the next epoch on, without the warm-up: for an estimate that is
+    /// converged already (resumed from a saved state), whose first updates are linear.
+    pub fn skip_warmup(&mut self) {
+        for h in &mut self.history {
+            h.next = h.next.max(self.warmup);
+        }
+    }
 }
 
 /// T_g and its rank: the pseudo-inverse keeps the directions the epoch informed (an

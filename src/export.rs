@@ -16,9 +16,9 @@
 //!   f·x·(k1 ρ² + k2 ρ⁴ + k3 ρ⁶) = (u, v) − (f·x + c), solved by SVD least squares.
 //!
 //! [`Exported::fit_rms_px`] is the RMS of that error over the grid. [`Exported::fit_max_px`]
-//! is its maximum over the WHOLE image: besides the grid, the error is swept along the
-//! radius in 0.05 px steps from the principal point's distance to the image to its
-//! farthest corner, each local maximum refined by golden-section search. (Both models
+//! is its maximum over the WHOLE image (to the outer edges of its corner pixels): besides
+//! the grid, the error is swept along the radius in 0.05 px steps from the principal
+//! point's distance to the image to its farthest corner, each local maximum refined by golden-section search. (Both models
 //! are radial about the same centre with fx = fy, so the error depends on r only and the
 //! sweep covers every pixel.) Mapping any pixel of the image observed → ideal with our
 //! model and back with the exported coefficients is therefore within `fit_max_px`.
@@ -35,6 +35,8 @@
 //!   has `system`: with la = la_L^b (left centre in b) and C_c^b, p_b = C_c^b p_cL + la, so
 //!   cam0: [C_b^c | −C_b^c la] (C_b^c = (C_c^b)ᵀ); cam1: T_cn_cnm1 · T_cam0_imu =
 //!   [C_cL^cR C_b^c | −C_cL^cR (C_b^c la + b)]. `timeshift_cam_imu` is written as 0.
+//!   Kalibr's "imu" is here srecal's body frame b (forward-right-down, where the GPS/INS
+//!   solution refers): an IMU whose own axes differ needs its C_imu^b composed in.
 //!
 //! Units of b: `baseline_m` is in step 1's datum units (its x is the nominal). When the
 //! document has `system` its scale s_c is known and every export uses the metric
@@ -444,9 +446,10 @@ fn fit_camera(
     let (us, vs) = (grid(width), grid(height));
 
     // Fold check (and the radial sweep used for the maximum below).
+    // the image reaches half a pixel beyond the outer pixel centres (conventions.md)
     let (lo, hi) = (
-        Vector2::new(0.0, 0.0),
-        Vector2::new(f64::from(width - 1), f64::from(height - 1)),
+        Vector2::new(-0.5, -0.5),
+        Vector2::new(f64::from(width) - 0.5, f64::from(height) - 0.5),
     );
     let nearest = Vector2::new(lens.c.x.clamp(lo.x, hi.x), lens.c.y.clamp(lo.y, hi.y));
     let r_min = (nearest - lens.c).norm();
@@ -766,6 +769,7 @@ fn kalibr_files(h: &Header, geo: &Geometry, d: &[[f64; 5]; 2]) -> Vec<(String, S
         ];
         if imu.is_some() {
             extra.push("T_cam_imu: p_cam = T p_imu; cam0 [C_b^c | -C_b^c la_L^b], cam1 = T_cn_cnm1 T_cam0_imu");
+            extra.push("imu = srecal's body frame b (forward-right-down, the GPS/INS solution's): compose C_imu^b if the IMU's axes differ");
             extra.push("timeshift_cam_imu: not estimated by srecal, written as 0");
         }
         let mut s = h.comments(&extra);

@@ -432,3 +432,43 @@ fn sigterm_saves_and_exits_cleanly() {
     assert_eq!(saved.document, Document::from_json(&last).unwrap());
     assert!(saved.epoch < 199, "stopped early, at epoch {}", saved.epoch);
 }
+
+/// A knock while srecal was down (the right principal point moved +0.3 px, 7σ): the
+/// resumed calibration is tested from its first epoch, so the drift shows within a few
+/// epochs instead of passing as CALIBRATED through the monitor's 16-epoch warm-up (it
+/// alarmed at epoch 216 before); without a knock the resumed run raises nothing.
+#[test]
+fn a_resumed_calibration_is_tested_for_drift_from_its_first_epoch() {
+    for knock in [0.0, 0.3] {
+        let ds = simulate(&SimOptions {
+            epochs: 240,
+            points_per_epoch: 250,
+            bump: Some(srecal::sim::Bump {
+                epoch: 200,
+                right_principal_px: [0.0, knock],
+                ..Default::default()
+            }),
+            ..SimOptions::paper(4)
+        });
+        let saved = states_during(&ds, &[199]).remove(0);
+        let cal = persist::resume_calibrator(
+            &saved,
+            config(&ds, Mode::Full, &PriorSigmas::default()),
+            system_inputs(&ds, ErrorModel::DEFAULT.into()),
+            DriftConfig::default(),
+        );
+        let mut first_alarm = None;
+        run_from(&ds, cal, Some(&saved), |doc, _| {
+            if first_alarm.is_none() && doc.health.flags.iter().any(|f| f.starts_with("DRIFT_")) {
+                first_alarm = Some(doc.epoch);
+            }
+            ControlFlow::Continue(())
+        });
+        println!("knock {knock} px: first drift flag at {first_alarm:?}");
+        if knock == 0.0 {
+            assert_eq!(first_alarm, None);
+        } else {
+            assert!(first_alarm.is_some_and(|e| e < 208), "{first_alarm:?}");
+        }
+    }
+}
