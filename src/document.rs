@@ -212,7 +212,7 @@ impl Document {
 
     /// serde_json never yields a non-finite f64 today; this keeps the promise to readers
     /// independent of that.
-    fn check_finite(&self) -> Result<(), DocumentError> {
+    pub fn check_finite(&self) -> Result<(), DocumentError> {
         let mut nums: Vec<(String, f64)> = vec![("t".into(), self.t)];
         let mut push = |path: &str, v: &[f64]| {
             let indexed = v.len() > 1;

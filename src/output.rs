@@ -541,6 +541,9 @@ pub enum Verdict {
     },
     /// Not a calibration document (other schema, not JSON, non-finite numbers).
     Rejected(DocumentError),
+    /// CALIBRATED, but older than the calibration in use (UDP reordering, a replayed
+    /// file): the newer one stays.
+    Stale { epoch: u64, t: f64, in_use_t: f64 },
 }
 
 impl std::fmt::Display for Verdict {
@@ -556,6 +559,10 @@ impl std::fmt::Display for Verdict {
                 "ignored epoch {epoch}: health {state:?} {flags:?}, not CALIBRATED; keeping the last good calibration"
             ),
             Verdict::Rejected(e) => write!(f, "rejected a line: {e}"),
+            Verdict::Stale { epoch, t, in_use_t } => write!(
+                f,
+                "ignored epoch {epoch}: its time {t} s is before that of the calibration in use ({in_use_t} s)"
+            ),
         }
     }
 }
@@ -591,11 +598,22 @@ impl CalibrationConsumer {
                 found: Some(doc.schema),
             });
         }
+        if let Err(e) = doc.check_finite() {
+            return Verdict::Rejected(e);
+        }
         if doc.health.state != HealthState::Calibrated {
             return Verdict::Ignored {
                 epoch: doc.epoch,
                 state: doc.health.state,
                 flags: doc.health.flags,
+            };
+        }
+        // by time, not epoch: epochs restart with a run, the GPS clock does not
+        if let Some(c) = self.current.as_ref().filter(|c| doc.t < c.t) {
+            return Verdict::Stale {
+                epoch: doc.epoch,
+                t: doc.t,
+                in_use_t: c.t,
             };
         }
         let epoch = doc.epoch;

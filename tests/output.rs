@@ -360,6 +360,15 @@ fn the_consumer_applies_only_calibrated_documents() {
         c.offer_line(&(doc(5, Calibrated, &[]).to_json() + "\n")),
         Verdict::Applied { epoch: 5 }
     ));
+    // an older one arriving late (UDP reordering, a replayed file) is not applied
+    let v = c.offer(doc(4, Calibrated, &[]));
+    assert!(matches!(v, Verdict::Stale { epoch: 4, .. }), "{v}");
+    assert_eq!(c.current().unwrap().epoch, 5);
+    // nor one with a NaN, handed over without the JSON reader's check
+    let mut nan = doc(6, Calibrated, &[]);
+    nan.left.f = f64::NAN;
+    assert!(matches!(c.offer(nan), Verdict::Rejected(_)));
+    assert_eq!(c.current().unwrap().epoch, 5);
 }
 
 /// The consumer example's binary, built once for this test's profile (a no-op when
