@@ -205,6 +205,31 @@ struct Run {
     _dir: TempDir,
 }
 
+/// Real-time synthetic 160×120 cameras, slightly offset and jittered.
+fn small_pair(
+    fps: f64,
+) -> (
+    srecal::capture::synthetic::Synthetic,
+    srecal::capture::synthetic::Synthetic,
+) {
+    synthetic::pair(
+        SyntheticConfig {
+            width: 160,
+            height: 120,
+            fps,
+            pacing: Pacing::RealTime,
+            start_ns: None,
+            ..SyntheticConfig::default()
+        },
+        PairOptions {
+            offset_ns: 300_000,
+            jitter_ns: 200_000,
+            disparity_px: 4,
+        },
+    )
+    .unwrap()
+}
+
 fn sim_rows() -> Dataset {
     simulate(&SimOptions {
         points_per_epoch: 120,
@@ -219,22 +244,7 @@ impl Run {
         let clocks = Clocks {
             host0_ns: monotonic_ns(),
         };
-        let (left, right) = synthetic::pair(
-            SyntheticConfig {
-                width: 160,
-                height: 120,
-                fps: 10.0,
-                pacing: Pacing::RealTime,
-                start_ns: None,
-                ..SyntheticConfig::default()
-            },
-            PairOptions {
-                offset_ns: 300_000,
-                jitter_ns: 200_000,
-                disparity_px: 4,
-            },
-        )
-        .unwrap();
+        let (left, right) = small_pair(10.0);
         let controls = (left.control(), right.control());
         let frames = (left.config().start_ns.unwrap(), left.period_ns());
         let link = dir.0.join("gnss");
@@ -540,9 +550,19 @@ fn replay_of_a_simulated_dataset_gives_the_offline_documents() {
     assert_eq!(a.health, b.health);
 }
 
-#[test]
-fn record_writes_a_dataset_that_replays() {
-    let dir = TempDir::new("pipeline", "record");
+/// What `srecal record` is given in the tests: 64×48 real-time synthetic cameras at
+/// 10 Hz, and a receiver on a pty sending at 10 Hz (kept alive by the returned guard).
+struct RecordRig {
+    dir: TempDir,
+    left: srecal::capture::synthetic::Synthetic,
+    right: srecal::capture::synthetic::Synthetic,
+    cfg: Config,
+    serial: SerialConfig,
+    _gnss: Receiver,
+}
+
+fn record_rig(name: &str) -> RecordRig {
+    let dir = TempDir::new("pipeline", name);
     let clocks = Clocks {
         host0_ns: monotonic_ns(),
     };
@@ -557,26 +577,45 @@ fn record_writes_a_dataset_that_replays() {
     let (left, right) = synthetic::pair(cam, PairOptions::default()).unwrap();
     let frames = (left.config().start_ns.unwrap(), left.period_ns());
     let link = dir.0.join("gnss");
-    let _gnss = Receiver::start(&link, clocks, frames);
+    let gnss = Receiver::start(&link, clocks, frames);
     let mut cfg = Config::default();
-    cfg.cameras.left.width = 64;
-    cfg.cameras.left.height = 48;
-    cfg.cameras.right.width = 64;
-    cfg.cameras.right.height = 48;
-    let out = dir.0.join("rec");
+    for c in [&mut cfg.cameras.left, &mut cfg.cameras.right] {
+        (c.width, c.height) = (64, 48);
+    }
     let serial = SerialConfig {
         path: link,
         ..SerialConfig::default()
     };
-    let r = srecal::daemon::record_from(
-        &out,
-        &cfg,
-        Box::new(left),
-        Box::new(right),
-        GnssInput::Serial(serial),
-        Some(1.5),
-    )
-    .unwrap();
+    RecordRig {
+        dir,
+        left,
+        right,
+        cfg,
+        serial,
+        _gnss: gnss,
+    }
+}
+
+impl RecordRig {
+    fn record(self, out: &Path, seconds: f64) -> (srecal::daemon::Recorded, TempDir) {
+        let r = srecal::daemon::record_from(
+            out,
+            &self.cfg,
+            Box::new(self.left),
+            Box::new(self.right),
+            GnssInput::Serial(self.serial),
+            Some(seconds),
+        )
+        .unwrap();
+        (r, self.dir)
+    }
+}
+
+#[test]
+fn record_writes_a_dataset_that_replays() {
+    let rig = record_rig("record");
+    let out = rig.dir.0.join("rec");
+    let (r, _dir) = rig.record(&out, 1.5);
     eprintln!("{r:?}");
     assert!(
         r.epochs >= 8 && r.images == 2 * r.epochs && r.write_errors == 0,
@@ -607,42 +646,10 @@ fn record_writes_a_dataset_that_replays() {
 /// (before, dataset.toml, epochs.csv and gpsins.csv appeared only at the clean end).
 #[test]
 fn a_recording_cut_short_reads_back() {
-    let dir = TempDir::new("pipeline", "record-cut");
-    let clocks = Clocks {
-        host0_ns: monotonic_ns(),
-    };
-    let cam = SyntheticConfig {
-        width: 64,
-        height: 48,
-        fps: 10.0,
-        pacing: Pacing::RealTime,
-        start_ns: None,
-        ..SyntheticConfig::default()
-    };
-    let (left, right) = synthetic::pair(cam, PairOptions::default()).unwrap();
-    let frames = (left.config().start_ns.unwrap(), left.period_ns());
-    let link = dir.0.join("gnss");
-    let _gnss = Receiver::start(&link, clocks, frames);
-    let mut cfg = Config::default();
-    for c in [&mut cfg.cameras.left, &mut cfg.cameras.right] {
-        (c.width, c.height) = (64, 48);
-    }
-    let out = dir.0.join("rec");
+    let rig = record_rig("record-cut");
+    let out = rig.dir.0.join("rec");
     let o = out.clone();
-    let serial = SerialConfig {
-        path: link,
-        ..SerialConfig::default()
-    };
-    let recording = thread::spawn(move || {
-        srecal::daemon::record_from(
-            &o,
-            &cfg,
-            Box::new(left),
-            Box::new(right),
-            GnssInput::Serial(serial),
-            Some(3.0),
-        )
-    });
+    let recording = thread::spawn(move || rig.record(&o, 3.0));
     thread::sleep(Duration::from_millis(1500));
     // a line being appended this instant may be seen half-written: read again then
     let mut read = Dataset::read(&out);
@@ -661,7 +668,7 @@ fn a_recording_cut_short_reads_back() {
         ds.epochs.len(),
         ds.gpsins.len()
     );
-    let r = recording.join().unwrap().unwrap();
+    let (r, _dir) = recording.join().unwrap();
     assert!(r.epochs > ds.epochs.len() && r.write_errors == 0, "{r:?}");
     assert_eq!(Dataset::read(&out).unwrap().epochs.len(), r.epochs);
 }
@@ -728,22 +735,7 @@ impl srecal::capture::FrameSource for PanickingCamera {
 #[test]
 fn a_stage_that_panics_stops_the_pipeline_and_is_named() {
     for (camera_panics, stage) in [(false, "features"), (true, "capture-left")] {
-        let (left, right) = synthetic::pair(
-            SyntheticConfig {
-                width: 160,
-                height: 120,
-                fps: 20.0,
-                pacing: Pacing::RealTime,
-                start_ns: None,
-                ..SyntheticConfig::default()
-            },
-            PairOptions {
-                offset_ns: 300_000,
-                jitter_ns: 200_000,
-                disparity_px: 4,
-            },
-        )
-        .unwrap();
+        let (left, right) = small_pair(20.0);
         let left: Box<dyn srecal::capture::FrameSource> = if camera_panics {
             Box::new(PanickingCamera(Box::new(left), 0))
         } else {
@@ -755,28 +747,8 @@ fn a_stage_that_panics_stops_the_pipeline_and_is_named() {
             Box::new(PanickingFeatures)
         };
         let (tx, rx) = crossbeam_channel::unbounded();
-        let p = Pipeline::start(
-            Inputs {
-                left,
-                right: Box::new(right),
-                gnss: GnssInput::None,
-                features,
-                calibrator: srecal::daemon::calibrator(&Config::default(), None),
-                sink: Box::new(ChannelSink(tx)),
-                persistence: None,
-                nav_tap: None,
-            },
-            Settings {
-                frame_size: (160, 120),
-                ..Settings::default()
-            },
-        );
-        let t0 = Instant::now();
-        while !p.is_finished() && t0.elapsed() < Duration::from_secs(10) {
-            thread::sleep(Duration::from_millis(20));
-        }
-        assert!(p.is_finished(), "{stage}: the pipeline ran on without it");
-        let summary = p.join();
+        let summary = run_until_it_stops(left, Box::new(right), features, None, tx)
+            .unwrap_or_else(|| panic!("{stage}: the pipeline ran on without it"));
         assert_eq!(summary.failed, vec![stage.to_string()]);
         drop(rx);
     }
@@ -791,32 +763,37 @@ fn a_signal_before_the_pipeline_starts_still_stops_it() {
     let session = srecal::persist::Session::open(&dir.0.join("state.json"), 0.0).unwrap();
     signal_hook::low_level::raise(signal_hook::consts::SIGTERM).unwrap();
     assert!(session.stopping());
-    let (left, right) = synthetic::pair(
-        SyntheticConfig {
-            width: 160,
-            height: 120,
-            fps: 20.0,
-            pacing: Pacing::RealTime,
-            start_ns: None,
-            ..SyntheticConfig::default()
-        },
-        PairOptions {
-            offset_ns: 300_000,
-            jitter_ns: 200_000,
-            disparity_px: 4,
-        },
-    )
-    .unwrap();
+    let (left, right) = small_pair(20.0);
     let (tx, _rx) = crossbeam_channel::unbounded();
+    let summary = run_until_it_stops(
+        Box::new(left),
+        Box::new(right),
+        Box::new(srecal::pipeline::NoFeatures),
+        Some(session),
+        tx,
+    )
+    .expect("the signal was lost");
+    assert!(summary.failed.is_empty());
+}
+
+/// A pipeline without GPS/INS on the cameras given, run until it stops by itself
+/// (None: still running after 10 s).
+fn run_until_it_stops(
+    left: Box<dyn srecal::capture::FrameSource>,
+    right: Box<dyn srecal::capture::FrameSource>,
+    features: Box<dyn srecal::pipeline::FeatureInput>,
+    persistence: Option<srecal::persist::Session>,
+    docs: crossbeam_channel::Sender<Document>,
+) -> Option<Summary> {
     let p = Pipeline::start(
         Inputs {
-            left: Box::new(left),
-            right: Box::new(right),
+            left,
+            right,
             gnss: GnssInput::None,
-            features: Box::new(srecal::pipeline::NoFeatures),
+            features,
             calibrator: srecal::daemon::calibrator(&Config::default(), None),
-            sink: Box::new(ChannelSink(tx)),
-            persistence: Some(session),
+            sink: Box::new(ChannelSink(docs)),
+            persistence,
             nav_tap: None,
         },
         Settings {
@@ -828,6 +805,8 @@ fn a_signal_before_the_pipeline_starts_still_stops_it() {
     while !p.is_finished() && t0.elapsed() < Duration::from_secs(10) {
         thread::sleep(Duration::from_millis(20));
     }
-    assert!(p.is_finished(), "the signal was lost");
-    assert!(p.join().failed.is_empty());
+    let finished = p.is_finished();
+    p.stop();
+    let summary = p.join();
+    finished.then_some(summary)
 }
