@@ -275,30 +275,43 @@ impl Calibrator {
         sensor_flags: &[&str],
         nav: Option<GpsIns>,
     ) -> (Document, EpochReport) {
-        let before = (
-            self.est.calibration().clone(),
-            self.est.calib_sqrt_information(),
-        );
-        if self.past.is_full() {
-            self.past.pop_front();
+        // an epoch again, or out of order: step 1 leaves it out, and so do the drift
+        // tests' windows and step 2's times (a statistic of 0 on near-full degrees of
+        // freedom would only dilute the window)
+        let placed = self
+            .est
+            .state()
+            .slots
+            .last()
+            .is_none_or(|s| index > s.epoch);
+        if placed {
+            if self.past.is_full() {
+                self.past.pop_front();
+            }
+            let before = (
+                self.est.calibration().clone(),
+                self.est.calib_sqrt_information(),
+            );
+            let _ = self.past.push_back(before);
         }
-        let _ = self.past.push_back(before.clone());
         let mut rep = self.est.process(index, rows);
         let mut detected: heapless::Vec<&'static str, 4> = heapless::Vec::new();
-        if finite(&self.est) && !rep.stats.diverged && index >= 2 {
+        if placed && finite(&self.est) && !rep.stats.diverged && index >= 2 {
             let (cal, r) = self.est.before_new_measurements();
             let prior = (cal.clone(), *r);
             self.monitor_stereo(&prior.0, &prior.1, rows, &mut rep, &mut detected);
         }
-        if detected.is_empty() {
+        if placed && detected.is_empty() {
             self.isolate(index, rows);
         }
         let cov = self.est.calib_covariance();
         let finite = finite(&self.est);
-        if self.times.is_full() {
-            self.times.pop_front();
+        if placed {
+            if self.times.is_full() {
+                self.times.pop_front();
+            }
+            let _ = self.times.push_back((index, t, nav));
         }
-        let _ = self.times.push_back((index, t, nav));
         let mut health = assess(&rep.stats, &sigma_summary(&cov), finite, &self.limits);
         health
             .flags

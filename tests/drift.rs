@@ -291,3 +291,39 @@ fn the_hand_back_after_a_bump_raises_no_alarm() {
         .collect();
     assert_eq!(suspected, [at as usize + 1]);
 }
+
+/// Epochs delivered again (a replayed frame, a duplicated message) change nothing: the
+/// drift windows and the estimate after each original epoch are those of a clean run
+/// (each repeat used to add a statistic of 0 on near-full degrees of freedom).
+#[test]
+fn repeated_epochs_leave_the_drift_windows_alone() {
+    let (ds, _) = simulate_with_truth(&SimOptions {
+        epochs: 60,
+        points_per_epoch: 250,
+        ..SimOptions::paper(2)
+    });
+    let calibrator = || {
+        Calibrator::new(
+            nominal_calibration(&ds),
+            config(&ds, Mode::Full, &PriorSigmas::default()),
+            system_inputs(&ds, ErrorModel::DEFAULT.into()),
+            DriftConfig::default(),
+        )
+    };
+    let (mut clean, mut repeated) = (calibrator(), calibrator());
+    for e in &ds.epochs {
+        let rows = ds.rows_of(e.index);
+        let a = clean.epoch(e.index, e.t, rows, &[]).0;
+        let mut b = repeated.epoch(e.index, e.t, rows, &[]).0;
+        if e.index >= 20 && e.index % 5 == 0 {
+            for _ in 0..3 {
+                repeated.epoch(e.index, e.t, rows, &[]);
+            }
+            b = repeated.epoch(e.index, e.t, rows, &[]).0;
+        }
+        for (x, y) in clean.stats.iter().zip(&repeated.stats) {
+            assert_eq!((x.sum, x.sum_dof), (y.sum, y.sum_dof), "epoch {}", e.index);
+        }
+        assert_eq!(a.left, b.left, "epoch {}", e.index);
+    }
+}
