@@ -113,6 +113,9 @@ struct Step2 {
     /// errors delivered) shows as a high rate: the few pairs that pass are a biased
     /// selection, so the estimate must not be trusted.
     recent: Deque<bool, STEP2_RECENT>,
+    /// Epochs since a pair last entered `recent`: after STEP2_RECENT of them (the track
+    /// ended, the solution stopped) `recent` says nothing of now and is forgotten.
+    idle: usize,
 }
 
 impl Step2 {
@@ -131,6 +134,7 @@ impl Step2 {
             drift: ScoreTest::new(SYSTEM_GROUPS, drift.window, 2 * drift.window, drift.alpha),
             jump: JumpTest::new(drift.alpha),
             recent: Deque::new(),
+            idle: 0,
         }
     }
 }
@@ -331,8 +335,14 @@ impl Calibrator {
             self.step2_quiet_until = self.step2_quiet_until.max(index + 1);
         }
         let gnss_ok = !sensor_flags.contains(&"GNSS_TIMEOUT");
+        if let Some(s2) = self.step2.as_mut() {
+            s2.idle += 1;
+        }
         if gnss_ok {
             self.push_step2(&rep, &mut detected);
+        }
+        if let Some(s2) = self.step2.as_mut().filter(|s| s.idle >= STEP2_RECENT) {
+            s2.recent.clear(); // OUTLIERS_HIGH of pairs long gone would stay for ever
         }
         self.fill_system(&mut doc);
         doc.health = self.health.step(
@@ -523,6 +533,7 @@ impl Calibrator {
                 s2.recent.pop_front();
             }
             let _ = s2.recent.push_back(r);
+            s2.idle = 0;
         }
         if jumped {
             self.reopen_boresight(detected);

@@ -196,3 +196,37 @@ fn step_1_calibration_error_enters_step_2_sigmas() {
     assert!(z_lever_x.abs() < 4.0, "lever arm x {z_lever_x}σ");
     assert!(z_scale.abs() < 3.0, "scale {z_scale}σ");
 }
+
+/// OUTLIERS_HIGH says the recent pairs were mostly refused: once no pair has come for a
+/// while (the GPS/INS log ended), it is dropped rather than kept to the end of the run.
+#[test]
+fn outliers_high_ends_when_the_pairs_do() {
+    let o = SimOptions {
+        epochs: 300,
+        points_per_epoch: 250,
+        gnss_noise: srecal::sim::GnssNoise::White,
+        ..SimOptions::paper(3)
+    };
+    let (mut ds, _) = simulate_with_truth(&o);
+    let t_end = ds.epochs[150].t;
+    ds.gpsins.retain(|g| g.t <= t_end);
+    let mut cal = Calibrator::new(
+        nominal_calibration(&ds),
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()), // Gauss–Markov: does not fit
+        DriftConfig::default(),
+    );
+    let flagged: Vec<bool> = ds
+        .epochs
+        .iter()
+        .map(|e| {
+            let doc = cal.epoch(e.index, e.t, ds.rows_of(e.index), &[]).0;
+            doc.health.flags.iter().any(|f| f == "OUTLIERS_HIGH")
+        })
+        .collect();
+    assert!(
+        flagged[..150].iter().any(|&f| f),
+        "raised while the pairs came"
+    );
+    assert!(!flagged[299], "still raised 150 epochs after the last pair");
+}
