@@ -290,8 +290,6 @@ pub struct JournalFile {
     file: Option<std::fs::File>,
     /// gpsins.csv: the sd columns, decided by the first record (None before it).
     with_sd: Option<bool>,
-    /// Records left out: without sd in a file that has sd columns.
-    pub skipped: usize,
 }
 
 impl Journal {
@@ -316,7 +314,6 @@ impl JournalFile {
             path,
             file: None,
             with_sd: None,
-            skipped: 0,
         }
     }
 
@@ -345,7 +342,7 @@ impl JournalFile {
             }
         };
         if with_sd && g.sd.is_none() {
-            self.skipped += 1;
+            // not in the journal; the clean end's rewrite keeps it (without sd columns)
             return Ok(());
         }
         self.append(&gpsins_line(g, with_sd))
