@@ -235,12 +235,21 @@ impl Calibrator {
         self
     }
 
-    /// A resumed, converged calibration is tested for drift from its first epoch: a
-    /// knock while srecal was down must not pass as CALIBRATED through the warm-up
-    /// (with it, a +0.3 px cy shift at the resume stayed CALIBRATED, 7σ off, for 14
-    /// epochs: `tests/persist.rs`).
-    pub fn resumed(mut self) -> Self {
-        self.drift.skip_warmup();
+    /// A calibration resumed after `last` (the saved document). A converged one is
+    /// tested for drift from its first epoch: a knock while srecal was down must not
+    /// pass as CALIBRATED through the warm-up (with it, a +0.3 px cy shift at the resume
+    /// stayed CALIBRATED, 7σ off, for 14 epochs: `tests/persist.rs`). One saved while
+    /// re-calibrating after a drift stays so, with its flags and its open drift report,
+    /// until it re-converges (and its tests warm up: it is still far from linear).
+    pub fn resumed(mut self, last: &Document) -> Self {
+        let known = STEREO_GROUPS.iter().chain(&SYSTEM_GROUPS).map(|g| g.flag);
+        let known: heapless::Vec<&'static str, 4> = known.collect();
+        self.health = HealthMachine::resumed(&last.health, &known);
+        if self.health.recalibrating() {
+            self.drift_doc = last.drift.clone().filter(|d| d.after.is_none());
+        } else {
+            self.drift.skip_warmup();
+        }
         self
     }
 
@@ -316,7 +325,8 @@ impl Calibrator {
             }
             let _ = self.times.push_back((index, t, nav));
         }
-        let mut health = assess(&rep.stats, &sigma_summary(&cov), finite, &self.limits);
+        let sigma = sigma_summary(self.est.calibration(), &cov);
+        let mut health = assess(&rep.stats, &sigma, finite, &self.limits);
         health
             .flags
             .extend(sensor_flags.iter().map(|f| f.to_string()));
@@ -349,6 +359,7 @@ impl Calibrator {
             doc.health,
             DriftNews {
                 detected: &detected,
+                armed: self.drift_armed(),
             },
         );
         self.track_drift(&mut doc, &detected);
@@ -584,32 +595,52 @@ impl Calibrator {
         let _ = detected.push(g.flag);
     }
 
+    /// Whether every enabled drift test can alarm (step 2's counts once it tests, i.e.
+    /// once the bore-sight is observed: until then LOW_EXCITATION holds the state).
+    fn drift_armed(&self) -> bool {
+        !self.drift_cfg.enabled
+            || (self.drift.armed()
+                && self.step2.as_ref().is_none_or(|s| {
+                    s.drift.armed() || s.estimator.estimate().is_none_or(|e| e.low_excitation)
+                }))
+    }
+
     /// The system block of the document.
     fn fill_system(&self, doc: &mut Document) {
         let Some(s2) = self.step2.as_ref() else {
             return;
         };
+        let degrade = |doc: &mut Document, flag: &str, to: HealthState| {
+            if !doc.health.flags.iter().any(|f| f == flag) {
+                doc.health.flags.push(flag.into());
+            }
+            if doc.health.state == HealthState::Calibrated {
+                doc.health.state = to;
+            }
+        };
         let Some(e) = s2.estimator.estimate() else {
+            // the bore-sight waits for turns to start from
+            degrade(doc, "LOW_EXCITATION", HealthState::Converging);
             return;
         };
+        if !e.is_finite() {
+            // no number a consumer could apply: step 1's part is still good
+            degrade(doc, "DIVERGED", HealthState::Degraded);
+            return;
+        }
         doc.system = Some(e.to_system_doc());
         if s2
             .reject_fraction()
             .is_some_and(|f| f > self.limits.max_reject_fraction)
         {
-            if !doc.health.flags.iter().any(|f| f == "OUTLIERS_HIGH") {
-                doc.health.flags.push("OUTLIERS_HIGH".into());
-            }
-            if doc.health.state == HealthState::Calibrated {
-                doc.health.state = HealthState::Degraded;
-            }
+            degrade(doc, "OUTLIERS_HIGH", HealthState::Degraded);
         }
         if e.low_excitation {
             // never CALIBRATED while a needed direction is not observed
-            doc.health.flags.push("LOW_EXCITATION".into());
-            if doc.health.state == HealthState::Calibrated {
-                doc.health.state = HealthState::Converging;
-            }
+            degrade(doc, "LOW_EXCITATION", HealthState::Converging);
+        }
+        if !self.limits.system_small(&e.sigma) && doc.health.state == HealthState::Calibrated {
+            doc.health.state = HealthState::Converging;
         }
     }
 

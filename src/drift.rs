@@ -144,6 +144,11 @@ impl<const N: usize, const G: usize> ScoreTest<N, G> {
         self.history = [History::default(); G];
     }
 
+    /// Whether every group can alarm: its warm-up since the start or the last reset is over.
+    pub fn armed(&self) -> bool {
+        self.history.iter().all(|h| h.next > self.warmup)
+    }
+
     /// Test from the next epoch on, without the warm-up: for an estimate that is
     /// converged already (resumed from a saved state), whose first updates are linear.
     pub fn skip_warmup(&mut self) {

@@ -11,6 +11,18 @@ pub struct HealthLimits {
     pub max_sigma_f_px: f64,
     pub max_sigma_c_px: f64,
     pub max_sigma_rot_deg: f64,
+    /// The baseline's direction (its y/z sigmas over its length): 0.5° is 5.7 mm on the
+    /// paper's 0.65 m, 0.26 px at 15 m.
+    pub max_sigma_baseline_deg: f64,
+    /// Each camera's ray map ([`crate::metrics::ray_map_sigma`]): all six intrinsics
+    /// together, so that k1..k3 count too.
+    pub max_sigma_map_px: f64,
+    /// Step 2 (absolute: "observed" is relative to the prior, and a loose prior made
+    /// loose estimates observed): lever arm per axis (m), bore-sight per axis (deg),
+    /// scale (relative).
+    pub max_sigma_lever_m: f64,
+    pub max_sigma_boresight_deg: f64,
+    pub max_sigma_scale: f64,
     /// χ²/dof of the accepted measurements above this means the model does not fit.
     pub max_chi2_per_dof: f64,
     pub min_accepted: usize,
@@ -23,6 +35,11 @@ impl Default for HealthLimits {
             max_sigma_f_px: 1.0,
             max_sigma_c_px: 0.5,
             max_sigma_rot_deg: 0.02,
+            max_sigma_baseline_deg: 0.5,
+            max_sigma_map_px: 0.3,
+            max_sigma_lever_m: 0.1,
+            max_sigma_boresight_deg: 0.1,
+            max_sigma_scale: 0.005,
             max_chi2_per_dof: 1.5,
             min_accepted: 20,
             max_reject_fraction: 0.3,
@@ -36,6 +53,10 @@ pub struct SigmaSummary {
     pub f_px: f64,
     pub c_px: f64,
     pub rot_deg: f64,
+    /// The baseline's direction: the larger of its y and z sigmas over its length.
+    pub baseline_deg: f64,
+    /// The larger of the two cameras' ray-map sigmas.
+    pub map_px: f64,
 }
 
 pub fn assess(
@@ -66,7 +87,9 @@ pub fn assess(
     let fits = stats.dof == 0 || stats.chi2 / (stats.dof as f64) < lim.max_chi2_per_dof;
     let small = sigma.f_px < lim.max_sigma_f_px
         && sigma.c_px < lim.max_sigma_c_px
-        && sigma.rot_deg < lim.max_sigma_rot_deg;
+        && sigma.rot_deg < lim.max_sigma_rot_deg
+        && sigma.baseline_deg < lim.max_sigma_baseline_deg
+        && sigma.map_px < lim.max_sigma_map_px;
     let state = if stats.epoch < 2 {
         HealthState::Initialising
     } else if small && fits && flags.is_empty() {
@@ -79,6 +102,22 @@ pub fn assess(
     HealthDoc { state, flags }
 }
 
+impl HealthLimits {
+    /// Whether step 2's sigmas (lever arm m, bore-sight rad, scale; state order) are all
+    /// small enough for `CALIBRATED` (NaN is not).
+    pub fn system_small(&self, sigma: &[f64; 7]) -> bool {
+        let lim = [
+            self.max_sigma_lever_m,
+            self.max_sigma_boresight_deg.to_radians(),
+            self.max_sigma_scale,
+        ];
+        sigma
+            .iter()
+            .enumerate()
+            .all(|(i, s)| *s < lim[(i / 3).min(2)])
+    }
+}
+
 /// The health state over time: `assess` judges one epoch; this adds what needs memory —
 /// a detected drift holds `DRIFT_SUSPECTED` for its epoch and `RECALIBRATING` (with its
 /// `DRIFT_*` flags) until the re-opened groups are small again and the fit is good.
@@ -89,19 +128,34 @@ pub struct HealthMachine {
 }
 
 /// What the drift monitors said this epoch.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug)]
 pub struct DriftNews<'a> {
     /// Flags of groups whose alarm fired this epoch (re-opened by the caller).
     pub detected: &'a [&'static str],
+    /// Every drift test can alarm (none is warming up after its start or a reset).
+    pub armed: bool,
 }
 
 impl HealthMachine {
+    /// The machine of a resumed run: the groups `last` (the saved document) was
+    /// re-calibrating stay so until they re-converge (`known`: the drift flags).
+    pub fn resumed(last: &HealthDoc, known: &[&'static str]) -> Self {
+        HealthMachine {
+            drifting: known
+                .iter()
+                .filter(|k| last.flags.iter().any(|f| f == *k))
+                .copied()
+                .collect(),
+        }
+    }
+
     pub fn recalibrating(&self) -> bool {
         !self.drifting.is_empty()
     }
 
     /// One epoch: `now` is `assess`'s verdict (plus the sensor flags); returns the state
-    /// to publish.
+    /// to publish. `CALIBRATED` needs armed drift tests: a consumer applies what that
+    /// state carries because a knock would be noticed.
     pub fn step(&mut self, mut now: HealthDoc, news: DriftNews<'_>) -> HealthDoc {
         for f in news.detected {
             if !self.drifting.contains(f) {
@@ -110,6 +164,9 @@ impl HealthMachine {
         }
         if now.state == HealthState::Fault || now.state == HealthState::Initialising {
             return now;
+        }
+        if now.state == HealthState::Calibrated && !news.armed {
+            now.state = HealthState::Converging;
         }
         if !self.drifting.is_empty()
             && now.state == HealthState::Calibrated
@@ -141,27 +198,46 @@ mod tests {
         }
     }
 
+    const QUIET: DriftNews<'static> = DriftNews {
+        detected: &[],
+        armed: true,
+    };
+
     #[test]
     fn drift_suspected_then_recalibrating_until_calibrated() {
         let mut m = HealthMachine::default();
-        let calibrated = m.step(doc(HealthState::Calibrated), DriftNews::default());
+        let calibrated = m.step(doc(HealthState::Calibrated), QUIET);
         assert_eq!(calibrated.state, HealthState::Calibrated);
         let hit = m.step(
             doc(HealthState::Calibrated),
             DriftNews {
                 detected: &["DRIFT_STEREO"],
+                armed: false,
             },
         );
         assert_eq!(hit.state, HealthState::DriftSuspected);
         assert_eq!(hit.flags, ["DRIFT_STEREO"]);
         for state in [HealthState::Converging, HealthState::Degraded] {
-            let d = m.step(doc(state), DriftNews::default());
+            let d = m.step(doc(state), QUIET);
             assert_eq!(d.state, HealthState::Recalibrating, "from {state:?}");
             assert_eq!(d.flags, ["DRIFT_STEREO"]);
         }
-        let back = m.step(doc(HealthState::Calibrated), DriftNews::default());
+        // converged, but the reset drift tests cannot alarm yet: a second knock now
+        // would pass unnoticed
+        let warming = DriftNews {
+            detected: &[],
+            armed: false,
+        };
+        let d = m.step(doc(HealthState::Calibrated), warming);
+        assert_eq!(d.state, HealthState::Recalibrating);
+        let back = m.step(doc(HealthState::Calibrated), QUIET);
         assert_eq!(back.state, HealthState::Calibrated);
         assert!(back.flags.is_empty() && !m.recalibrating());
+        let mut fresh = HealthMachine::default();
+        assert_eq!(
+            fresh.step(doc(HealthState::Calibrated), warming).state,
+            HealthState::Converging
+        );
     }
 
     #[test]
@@ -171,11 +247,71 @@ mod tests {
             doc(HealthState::Fault),
             DriftNews {
                 detected: &["DRIFT_BORESIGHT"],
+                armed: false,
             },
         );
         assert_eq!(d.state, HealthState::Fault);
         // the drift is remembered: not CALIBRATED before the re-opened group converged
-        let d = m.step(doc(HealthState::Converging), DriftNews::default());
+        let d = m.step(doc(HealthState::Converging), QUIET);
         assert_eq!(d.state, HealthState::Recalibrating);
+    }
+
+    #[test]
+    fn step_2_limits_are_absolute() {
+        let lim = HealthLimits::default();
+        let small = [0.05, 0.05, 0.05, 1e-3, 1e-3, 1e-3, 1e-3];
+        assert!(lim.system_small(&small));
+        for (i, loose) in [
+            (2, 0.2),
+            (4, 0.11f64.to_radians()),
+            (6, 0.01),
+            (0, f64::NAN),
+        ] {
+            let mut s = small;
+            s[i] = loose;
+            assert!(!lim.system_small(&s), "{i}: {loose}");
+        }
+    }
+
+    #[test]
+    fn calibrated_needs_every_group_small() {
+        let stats = EpochStats {
+            epoch: 10,
+            accepted: 500,
+            measurements: 500,
+            ..Default::default()
+        };
+        let lim = HealthLimits::default();
+        let small = SigmaSummary {
+            f_px: 0.5,
+            c_px: 0.2,
+            rot_deg: 0.01,
+            baseline_deg: 0.01,
+            map_px: 0.1,
+        };
+        assert_eq!(
+            assess(&stats, &small, true, &lim).state,
+            HealthState::Calibrated
+        );
+        for loose in [
+            SigmaSummary {
+                baseline_deg: 0.6,
+                ..small
+            },
+            SigmaSummary {
+                map_px: 0.5,
+                ..small
+            },
+            SigmaSummary {
+                map_px: f64::NAN,
+                ..small
+            },
+        ] {
+            assert_eq!(
+                assess(&stats, &loose, true, &lim).state,
+                HealthState::Converging,
+                "{loose:?}"
+            );
+        }
     }
 }

@@ -194,7 +194,7 @@ pub fn sim_nominal_system() -> SystemCalibration {
 /// The 1σ (px) of the vertical epipolar position under the calibrator's covariance.
 fn epipolar_sigma(cal: &Calibrator, bounds: (f64, f64)) -> f64 {
     let est = cal.estimator();
-    let s = sigma_summary(&est.calib_covariance());
+    let s = sigma_summary(est.calibration(), &est.calib_covariance());
     let f = est.calibration().left.f0;
     let v = (2.0 * s.c_px * s.c_px + (f * s.rot_deg.to_radians()).powi(2)).sqrt();
     if v.is_finite() {

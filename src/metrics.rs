@@ -1,8 +1,8 @@
 //! Comparing calibrations as maps (conventions.md): where each observed pixel's ideal
 //! point lands, expressed at the nominal focal length, RMS over the image.
 
-use crate::camera::{CameraModel, RadialCamera};
-use nalgebra::Vector2;
+use crate::camera::{CameraModel, NI, RadialCamera};
+use nalgebra::{Matrix2x3, SMatrix, Vector2};
 
 /// Grid step (px): the map error is the RMS over the centres of GRID×GRID pixel blocks.
 const GRID: usize = 4;
@@ -33,6 +33,41 @@ pub fn ideal_map_error(est: &RadialCamera, truth: &RadialCamera, width: u32, hei
     rms(est, truth, width, height, ideal_point)
 }
 
+/// Grid (points across, down) over which [`ray_map_sigma`] is taken: per epoch, so coarse.
+const SIGMA_GRID: (usize, usize) = (16, 12);
+
+/// The ray map's σ (px) from the intrinsics' covariance (internal units), RMS over the
+/// image taken as the rectangle the nominal principal point centres: what the uncertain
+/// intrinsics do to the rays, all of them with their correlations (a focal length and
+/// a k1 that are each small can still leave the corners loose together).
+pub fn ray_map_sigma(c: &RadialCamera, cov: &SMatrix<f64, NI, NI>) -> f64 {
+    let (nu, nv) = SIGMA_GRID;
+    let (w, h) = (2.0 * c.cx0 + 1.0, 2.0 * c.cy0 + 1.0);
+    let mut sum = 0.0;
+    for i in 0..nu {
+        for j in 0..nv {
+            let px = Vector2::new(
+                (i as f64 + 0.5) * w / nu as f64 - 0.5,
+                (j as f64 + 0.5) * h / nv as f64 - 0.5,
+            );
+            let un = c.unproject(&px);
+            let r = un.ray;
+            // d(f0·(x/z, y/z))/d ray
+            let d = Matrix2x3::new(
+                1.0 / r.z,
+                0.0,
+                -r.x / (r.z * r.z),
+                0.0,
+                1.0 / r.z,
+                -r.y / (r.z * r.z),
+            ) * c.f0;
+            let jac = d * un.d_param;
+            sum += (jac * cov * jac.transpose()).trace();
+        }
+    }
+    (sum / (nu * nv) as f64).sqrt()
+}
+
 fn rms(
     est: &RadialCamera,
     truth: &RadialCamera,
@@ -56,6 +91,45 @@ fn rms(
 mod tests {
     use super::*;
     use crate::calib::{Nominal, paper_sre2, paper_truth};
+
+    #[test]
+    /// Against sampling: the mean squared map error of calibrations drawn from the
+    /// covariance (`map_error`'s own dense grid) is the σ² predicted.
+    fn ray_map_sigma_matches_sampled_calibrations() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let nom = Nominal {
+            f0: 686.2,
+            cx0: 319.5,
+            cy0: 239.5,
+        };
+        let truth = paper_truth(nom).left;
+        // correlated, at the size of a converged calibration (σ_f 0.4 px)
+        let a = SMatrix::<f64, NI, NI>::from_fn(|i, j| {
+            [0.4, 0.05, 0.05, 0.02, 0.01, 0.005][i]
+                * if i == j {
+                    1.0
+                } else {
+                    0.3 * ((i + 2 * j) % 3) as f64 - 0.3
+                }
+        });
+        let cov = a * a.transpose();
+        let sigma = ray_map_sigma(&truth, &cov);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let n = 400;
+        let mean_sq = (0..n)
+            .map(|_| {
+                let u = crate::camera::Intrinsics::from_fn(|_, _| StandardNormal.sample(&mut rng));
+                let mut c = truth;
+                c.retract(&(a * u));
+                map_error(&c, &truth, 640, 480).powi(2)
+            })
+            .sum::<f64>()
+            / n as f64;
+        // 400 draws of a ≈ χ²-like sum: a few per cent of sampling error
+        let sampled = mean_sq.sqrt();
+        assert!((sampled / sigma - 1.0).abs() < 0.08, "{sampled} vs {sigma}");
+    }
 
     #[test]
     /// The issue quotes 0.95 / 1.30 px for the paper's SRE2; the ray map gives 0.80 / 1.32

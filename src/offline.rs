@@ -209,7 +209,7 @@ pub fn run_from(
             let cov = est.calib_covariance();
             let health = assess(
                 &Default::default(),
-                &sigma_summary(&cov),
+                &sigma_summary(est.calibration(), &cov),
                 true,
                 &HealthLimits::default(),
             );

@@ -532,8 +532,8 @@ fn check_schema(v: &serde_json::Value) -> Result<(), LoadError> {
 
 /// A calibrator continuing `saved`: step 1 from its calibration and square-root
 /// information (a new window of poses, so the first epoch only places its pose), step 2
-/// from its snapshot when this run has step 2's inputs. The health machine and the
-/// drift monitors start afresh, step 1's testing from the first epoch (no warm-up).
+/// from its snapshot when this run has step 2's inputs. The drift monitors start afresh
+/// (see [`Calibrator::resumed`] for their warm-up and a drift being re-calibrated).
 pub fn resume_calibrator(
     saved: &Saved,
     cfg: Config,
@@ -542,7 +542,7 @@ pub fn resume_calibrator(
 ) -> Calibrator {
     let system_cfg = system.as_ref().map(|(_, c)| *c);
     let est = Estimator::resume(saved.stereo_calibration(), cfg, &saved.sqrt_information());
-    let cal = Calibrator::from_estimator(est, system, drift).resumed();
+    let cal = Calibrator::from_estimator(est, system, drift).resumed(&saved.document);
     match (system_cfg, &saved.system) {
         (Some(c), Some(snap)) => match SystemEstimator::restore(c, snap) {
             Ok(e) => cal.with_system_estimator(e),

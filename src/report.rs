@@ -7,7 +7,7 @@ use crate::document::{
 };
 use crate::health::SigmaSummary;
 use crate::layout::{BASELINE, CALIB, LEFT, RIGHT, ROT_RL};
-use crate::metrics::{ideal_map_error, map_error};
+use crate::metrics::{ideal_map_error, map_error, ray_map_sigma};
 use nalgebra::SMatrix;
 use std::fmt::Write;
 
@@ -50,12 +50,21 @@ pub fn document(
     }
 }
 
-pub fn sigma_summary(cov: &CalibCov) -> SigmaSummary {
+pub fn sigma_summary(cal: &StereoCalibration, cov: &CalibCov) -> SigmaSummary {
     let max = |cols: &[usize]| cols.iter().map(|&c| sd(cov, c)).fold(0.0, f64::max);
+    let map = |c: &RadialCamera, col: usize| {
+        ray_map_sigma(
+            c,
+            &cov.fixed_view::<NI, NI>(col - CALIB, col - CALIB)
+                .into_owned(),
+        )
+    };
     SigmaSummary {
         f_px: max(&[LEFT, RIGHT]),
         c_px: max(&[LEFT + 1, LEFT + 2, RIGHT + 1, RIGHT + 2]),
         rot_deg: max(&[ROT_RL, ROT_RL + 1, ROT_RL + 2]).to_degrees(),
+        baseline_deg: (max(&[BASELINE, BASELINE + 1]) / cal.baseline.norm()).to_degrees(),
+        map_px: map(&cal.left, LEFT).max(map(&cal.right, RIGHT)),
     }
 }
 

@@ -522,7 +522,18 @@ fn opening_a_camera_without_permission_names_the_video_group() {
     } else {
         std::process::Command::new(bin)
     };
-    let out = cmd.args(["probe-camera", dev]).output().unwrap();
+    cmd.args(["probe-camera", dev]);
+    // a test thread forking while the copy was open for writing leaves the child a
+    // writable descriptor of it for an instant, and exec refuses it (ETXTBSY)
+    let out = (0..50)
+        .find_map(|_| match cmd.output() {
+            Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy => {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+                None
+            }
+            r => Some(r.unwrap()),
+        })
+        .expect("the copy stayed busy");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{dev}: {err}");
     assert!(

@@ -89,6 +89,12 @@ fn a_stereo_rotation_bump_is_flagged_reopened_and_reconverges() {
         .find(|&j| docs[j].health.state == HealthState::Calibrated)
         .expect("re-converged");
     assert!(back < at as usize + 100, "CALIBRATED again at {back}");
+    // not before the reset tests can alarm again: a second knock would go unnoticed
+    let warmup = 2 * srecal::calibrator::DriftConfig::default().window;
+    assert!(
+        back > k + warmup,
+        "CALIBRATED at {back}, tests reset at {k}"
+    );
     let closed = docs[back].drift.as_ref().and_then(|d| d.after.as_ref());
     assert!(closed.is_some(), "the report carries the after-values");
     let end = &docs[at as usize + 100];

@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng, rngs::StdRng};
 use srecal::calib::Nominal;
 use srecal::calibrator::{Calibrator, DriftConfig};
 use srecal::dataset::Dataset;
-use srecal::document::Document;
+use srecal::document::{Document, HealthState};
 use srecal::estimator::{Estimator, Mode};
 use srecal::offline::{PriorSigmas, config, nominal_calibration, run_from, system_inputs};
 use srecal::persist::{self, LoadError, Saved};
@@ -471,4 +471,70 @@ fn a_resumed_calibration_is_tested_for_drift_from_its_first_epoch() {
             assert!(first_alarm.is_some_and(|e| e < 208), "{first_alarm:?}");
         }
     }
+}
+
+/// A run saved while it re-calibrates after a drift resumes re-calibrating: its drift
+/// flag and report stay until the group re-converges, and the report then gets its
+/// after-values (a resume forgot the drift: CALIBRATED could return with the flag gone
+/// and the report never closed).
+#[test]
+fn a_run_saved_while_recalibrating_resumes_recalibrating() {
+    let ds = simulate(&SimOptions {
+        epochs: 260,
+        points_per_epoch: 250,
+        bump: Some(srecal::sim::Bump {
+            epoch: 120,
+            rotvec_deg: [0.0, 0.1, 0.0],
+            ..Default::default()
+        }),
+        ..SimOptions::paper(2)
+    });
+    let mut saved = None;
+    run_from(&ds, calibrator(&ds), None, |doc, cal| {
+        if doc.health.state == HealthState::Recalibrating {
+            saved = Some(persist::capture(doc, cal.estimator(), cal.system_estimator()).unwrap());
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    });
+    let saved = saved.expect("the bump is detected and re-calibrated");
+    let flags = saved.document.health.flags.clone();
+    assert!(flags.iter().any(|f| f.starts_with("DRIFT_")), "{flags:?}");
+    let cal = persist::resume_calibrator(
+        &saved,
+        config(&ds, Mode::Full, &PriorSigmas::default()),
+        system_inputs(&ds, ErrorModel::DEFAULT.into()),
+        DriftConfig::default(),
+    );
+    let mut docs = Vec::new();
+    run_from(&ds, cal, Some(&saved), |doc, _| {
+        docs.push(doc.clone());
+        ControlFlow::Continue(())
+    });
+    let first = &docs[0];
+    assert_eq!(
+        first.health.state,
+        HealthState::Recalibrating,
+        "{:?}",
+        first.health
+    );
+    assert!(
+        flags
+            .iter()
+            .all(|f| !f.starts_with("DRIFT_") || first.health.flags.contains(f))
+    );
+    let closed = docs
+        .iter()
+        .find(|d| d.drift.as_ref().is_some_and(|r| r.after.is_some()))
+        .expect("the drift report is closed once re-converged");
+    let report = closed.drift.as_ref().unwrap();
+    assert_eq!(
+        Some(report.detected_epoch),
+        saved.document.drift.as_ref().map(|d| d.detected_epoch)
+    );
+    assert!(closed.health.state != HealthState::Recalibrating);
+    println!(
+        "saved at {}, re-converged at {} ({:?})",
+        saved.epoch, closed.epoch, closed.health
+    );
 }

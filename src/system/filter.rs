@@ -245,6 +245,15 @@ pub struct SystemEstimate {
 }
 
 impl SystemEstimate {
+    /// Every value and σ is a number: what may be published.
+    pub fn is_finite(&self) -> bool {
+        let c = &self.calibration;
+        self.sigma.iter().all(|s| s.is_finite())
+            && c.lever_arm.iter().all(|x| x.is_finite())
+            && c.rot_cb.iter().all(|x| x.is_finite())
+            && c.scale.is_finite()
+    }
+
     pub fn to_system_doc(&self) -> SystemDoc {
         let c = &self.calibration;
         SystemDoc {
@@ -433,7 +442,8 @@ fn marginal(rpp: &SMatrix<f64, NP, NP>) -> Option<ParamCov> {
 
 /// Observed flags from a marginal covariance.
 fn observed_flags(cov: &ParamCov, prior_sigma: &ParamVec, ratio: f64) -> [bool; NP] {
-    core::array::from_fn(|i| cov[(i, i)].max(0.0).sqrt() < ratio * prior_sigma[i])
+    // a NaN variance is no observation
+    core::array::from_fn(|i| cov[(i, i)].sqrt() < ratio * prior_sigma[i])
 }
 
 /// argmin ‖R δ − z‖ with the held components fixed at `target`, and the covariance of
@@ -853,7 +863,8 @@ impl SystemEstimator {
         let rep = rep + f.consider_covariance(&rpp, &held)?;
         let s = f.ln_scale.exp();
         let unit = |i: usize| if i == 6 { s } else { 1.0 };
-        let sig = |c: &ParamCov, i: usize| c[(i, i)].max(0.0).sqrt() * unit(i);
+        // NaN stays NaN (`SystemEstimate::is_finite`), never a σ of 0
+        let sig = |c: &ParamCov, i: usize| c[(i, i)].sqrt() * unit(i);
         Some(SystemEstimate {
             calibration: SystemCalibration {
                 lever_arm: f.la,
@@ -1071,6 +1082,14 @@ fn measurement_rows(w: &mut Working, f: &Filter, pair: &EpochPair, d_lin: &Param
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_nan_variance_is_not_observed() {
+        let mut cov = ParamCov::identity() * 1e-6;
+        cov[(2, 2)] = f64::NAN;
+        let o = observed_flags(&cov, &ParamVec::from_element(1.0), 0.1);
+        assert_eq!(o, [true, true, false, true, true, true, true]);
+    }
 
     #[test]
     fn increment_covariance_cancels_a_common_drift() {
