@@ -651,7 +651,8 @@ impl<C: CameraModel> Estimator<C> {
                 cov.columns_mut(0, POSE_DIM).fill(0.0);
                 sens.rows_mut(0, POSE_DIM).fill(0.0);
             }
-            finalised = Some(FinalPose {
+            // a pair spanning a break (`next` a new datum) has no measured increment
+            finalised = (!next.fixed).then_some(FinalPose {
                 epoch: old.epoch,
                 pose: old.pose,
                 next: next.pose,
@@ -685,15 +686,21 @@ impl<C: CameraModel> Estimator<C> {
                 stats.pose_solved = true;
             }
         }
+        // Without rows for it (none, or the previous epoch is missing) nothing will tie
+        // this pose to the previous one: it starts a new datum, as the first epoch does.
+        // Left free, it and the poses after it would float on their per-epoch priors,
+        // re-counted each epoch as absolute information (sigmas several times too small,
+        // the calibration's with them).
+        let linked = last.epoch.checked_add(1) == Some(epoch) && !rows.is_empty();
         self.state
             .slots
             .push(Slot {
                 epoch,
                 pose: guess,
-                fixed: false,
+                fixed: !linked,
             })
             .ok();
-        None.or(finalised)
+        finalised
     }
 
     /// In full mode the newest pose has (almost always) no measurement yet — its tracks
@@ -703,6 +710,7 @@ impl<C: CameraModel> Estimator<C> {
     fn reinit_newest(&mut self, rows: &[Row]) -> bool {
         let n = self.state.slots.len();
         if n < 2
+            || self.state.slots[n - 1].fixed
             || self.state.slots[n - 2].epoch.checked_add(1) != Some(self.state.slots[n - 1].epoch)
         {
             return false;

@@ -13,7 +13,8 @@ use nalgebra::Vector3;
 pub struct Slot {
     pub epoch: u32,
     pub pose: Pose,
-    /// The datum pose (epoch 1 of the run): never moved, its columns never touched.
+    /// A datum pose (the run's first, or the first after a break in the chain of
+    /// measurements): never moved, its columns never touched.
     pub fixed: bool,
 }
 

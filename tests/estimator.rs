@@ -466,3 +466,65 @@ fn an_epoch_gap_or_repeat_loses_no_held_measurements() {
         assert_eq!(calib_diff(&cal, b), vec![0.0; CALIB_DIM], "{mode:?}");
     }
 }
+
+/// An epoch without rows, or a dropped one, leaves nothing tying the next pose to the
+/// previous: that pose starts a new datum (as epoch 1 does), and the pair spanning the
+/// break is not handed to step 2. Otherwise the poses after it floated on their
+/// per-epoch priors, which re-counted as absolute information gave them — and through
+/// them the calibration — too small sigmas (reviewer's figures, 60 × 250, epoch 20
+/// dropped: calibration NEES 17.8 / 17.8 / 120 / 19.0 / 19.0 over seeds 1–5, 17 expected;
+/// through the calibrator seed 3 raised a false drift alarm).
+#[test]
+fn a_break_in_the_chain_starts_a_new_datum() {
+    let mut worst: f64 = 0.0;
+    for seed in 1..=5 {
+        for dropped in [false, true] {
+            let (mut ds, truth) = simulate_with_truth(&SimOptions {
+                epochs: 60,
+                points_per_epoch: 250,
+                ..SimOptions::paper(seed)
+            });
+            ds.rows
+                .retain(|r| r.epoch != 20 && !(dropped && r.epoch == 21));
+            if dropped {
+                ds.epochs.retain(|e| e.index != 20);
+            }
+            let mut alarms = 0;
+            let out = calibrate(
+                &ds,
+                nominal_calibration(&ds),
+                config(&ds, Mode::Full, &PriorSigmas::default()),
+                |d| {
+                    alarms += d
+                        .health
+                        .flags
+                        .iter()
+                        .filter(|f| f.starts_with("DRIFT_"))
+                        .count()
+                },
+            );
+            // the floating poses read as a knock (seed 3, dropped: DRIFT_INTRINSICS at 27)
+            assert_eq!(alarms, 0, "seed {seed}, dropped {dropped}");
+            let cov = out.estimator.calib_covariance();
+            let e = nalgebra::SVector::<f64, CALIB_DIM>::from_vec(calib_diff(
+                out.estimator.calibration(),
+                &truth.stereo,
+            ));
+            let nees = (e.transpose() * cov.try_inverse().unwrap() * e)[0];
+            println!(
+                "seed {seed}, epoch 20 {}: NEES {nees:.1}",
+                if dropped { "dropped" } else { "without rows" }
+            );
+            worst = worst.max(nees);
+            // 19 → 20 spans the break
+            assert!(
+                out.reports
+                    .iter()
+                    .filter_map(|r| r.finalised)
+                    .all(|f| f.epoch != 19)
+            );
+        }
+    }
+    // χ²(17) exceeds 40.8 with probability 1e-3
+    assert!(worst < 40.8, "worst NEES {worst}");
+}
