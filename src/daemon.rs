@@ -8,7 +8,9 @@ use crate::capture::synthetic::{self, Pacing, PairOptions, SyntheticConfig};
 use crate::capture::v4l2::{Reconnecting, V4l2Source};
 use crate::capture::{CaptureError, FrameBuf, FrameMeta, FrameSource};
 use crate::config::{CameraDevice, Config};
-use crate::dataset::{Dataset, DatasetInfo, Epoch as DsEpoch, GpsIns, Journal, JournalFile};
+use crate::dataset::{
+    Dataset, DatasetInfo, Epoch as DsEpoch, GpsIns, Journal, JournalFile, check_geometry,
+};
 use crate::offline::{PriorSigmas, nominal_calibration, system_inputs};
 use crate::pipeline::{
     Backpressure, DatasetRows, Epoch, FeatureInput, GnssInput, Inputs, NoFeatures, NullSink,
@@ -318,6 +320,9 @@ fn open_recording(path: &Path, realtime: bool) -> Result<Recording> {
 
 fn srecal_dataset(dir: &Path, realtime: bool) -> Result<Recording> {
     let ds = Dataset::read(dir).map_err(|e| e.to_string())?;
+    if let Some(note) = ds.skipped_note() {
+        eprintln!("srecal: {note}");
+    }
     let pacing = if realtime {
         Pacing::RealTime
     } else {
@@ -371,6 +376,13 @@ fn srecal_dataset(dir: &Path, realtime: bool) -> Result<Recording> {
 fn kitti(dir: &Path, realtime: bool) -> Result<Recording> {
     let d = crate::replay::kitti::read(dir).map_err(|e| e.to_string())?;
     let k = &d.calib;
+    let nominal = Nominal {
+        f0: k.fx,
+        cx0: k.cx,
+        cy0: k.cy,
+    };
+    check_geometry((k.width, k.height), [&nominal; 2], k.baseline_m)
+        .map_err(|e| format!("{}: calib_cam_to_cam.txt: {e}", dir.display()))?;
     let times: Vec<(u32, f64)> = d.frames.iter().map(|f| (f.index, f.t)).collect();
     let cfg = Config {
         camera: crate::config::CameraNominal {
@@ -416,6 +428,20 @@ fn euroc(mav0: &Path, realtime: bool) -> Result<Recording> {
     let [fu, _fv, cu, cv] = s.cam0.intrinsics;
     let [w, h] = s.cam0.resolution;
     let b = s.baseline_m();
+    let nominal = Nominal {
+        f0: fu,
+        cx0: cu,
+        cy0: cv,
+    };
+    check_geometry((w, h), [&nominal; 2], b.norm()).map_err(|e| {
+        format!(
+            "{}: cam0/sensor.yaml, cam1/sensor.yaml: {e}",
+            mav0.display()
+        )
+    })?;
+    if s.cam0.t_bs.try_inverse().is_none() {
+        return Err(format!("{}: cam0/sensor.yaml: T_BS is singular", mav0.display()).into());
+    }
     let cfg = Config {
         camera: crate::config::CameraNominal {
             f0: fu,

@@ -64,6 +64,21 @@ pub struct Skipped {
     pub unknown_epoch: usize,
 }
 
+impl Skipped {
+    pub fn total(&self) -> usize {
+        self.nonfinite + self.unknown_epoch
+    }
+
+    /// For a person: how many, and why.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} with a pixel that is not a finite number, {} for an epoch (or its previous \
+             one) not in epochs.csv",
+            self.nonfinite, self.unknown_epoch
+        )
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dataset {
     pub info: DatasetInfo,
@@ -74,6 +89,15 @@ pub struct Dataset {
     pub truth: Option<Document>,
     pub skipped: Skipped,
 }
+
+/// Times (epochs.csv, gpsins.csv) are seconds on one clock ≥ 0, GPS or Unix time, and
+/// below this: 1e10 s and more is nanoseconds written as seconds (and no longer fits
+/// the nanosecond clocks of replay).
+pub const MAX_TIME_S: f64 = 1e10;
+
+/// The largest image side every reader accepts (the configuration's limit): frame
+/// buffers are sized from it.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
 
 const INFO: &str = "dataset.toml";
 const EPOCHS: &str = "epochs.csv";
@@ -152,6 +176,16 @@ impl Dataset {
         let info = read_info(&read_required(dir, INFO)?)?;
         let epochs = read_epochs(&read_required(dir, EPOCHS)?)?;
         let (rows, skipped) = read_tracks(&read_required(dir, TRACKS)?, &epochs)?;
+        if rows.is_empty() && skipped.total() > 0 {
+            return Err(DatasetError::new(
+                TRACKS,
+                format!(
+                    "none of its {} rows is usable: {}",
+                    skipped.total(),
+                    skipped.describe()
+                ),
+            ));
+        }
         let gpsins = match read_optional(dir, GPSINS)? {
             Some(text) => read_gpsins(&text)?,
             None => Vec::new(),
@@ -169,6 +203,18 @@ impl Dataset {
             gpsins,
             truth,
             skipped,
+        })
+    }
+
+    /// A note for the log when rows of tracks.csv were left out.
+    pub fn skipped_note(&self) -> Option<String> {
+        (self.skipped.total() > 0).then(|| {
+            format!(
+                "{TRACKS}: {} of {} rows left out: {}",
+                self.skipped.total(),
+                self.skipped.total() + self.rows.len(),
+                self.skipped.describe()
+            )
         })
     }
 
@@ -410,6 +456,16 @@ impl Record<'_> {
         }
     }
 
+    /// A finite number in `[lo, hi]`, `what` saying what it is.
+    fn within(&self, i: usize, lo: f64, hi: f64, what: &str) -> Result<f64, DatasetError> {
+        let x = self.finite(i)?;
+        if (lo..=hi).contains(&x) {
+            Ok(x)
+        } else {
+            Err(self.err(i, format!("expected {what} in [{lo}, {hi}], found {x}")))
+        }
+    }
+
     fn integer<T: std::str::FromStr>(&self, i: usize) -> Result<T, DatasetError> {
         let s = self.fields[i];
         s.parse()
@@ -512,10 +568,23 @@ fn read_epochs(text: &str) -> Result<Vec<Epoch>, DatasetError> {
                 ),
             ));
         }
-        epochs.push(Epoch {
-            index,
-            t: r.finite(1)?,
-        });
+        let t = r.within(1, 0.0, MAX_TIME_S, "a time in seconds")?;
+        if let Some(last) = epochs.last().filter(|e| e.t >= t) {
+            return Err(r.err(
+                1,
+                format!(
+                    "t {t} after t {} of epoch {}: exposure times must increase",
+                    last.t, last.index
+                ),
+            ));
+        }
+        epochs.push(Epoch { index, t });
+    }
+    if epochs.is_empty() {
+        return Err(DatasetError::new(
+            EPOCHS,
+            "no epochs: the file has its header only",
+        ));
     }
     Ok(epochs)
 }
@@ -557,8 +626,21 @@ fn read_gpsins(text: &str) -> Result<Vec<GpsIns>, DatasetError> {
     records(GPSINS, text, GPSINS_HEADER, GPSINS_MIN)?
         .iter()
         .map(|r| {
+            // what a GPS/INS solution can say (the serial decoders check the same)
+            let range = |i: usize| match i {
+                0 => (0.0, MAX_TIME_S, "a time in seconds"),
+                1 => (-90.0, 90.0, "a latitude"),
+                2 => (-180.0, 360.0, "a longitude"),
+                3 => (-1e4, 1e5, "a height (m)"),
+                4 | 6 => (-360.0, 360.0, "an angle (deg)"),
+                5 => (-90.0, 90.0, "a pitch (deg)"),
+                _ => (f64::MIN_POSITIVE, 1e6, "a standard deviation"),
+            };
             let v = (0..r.fields.len())
-                .map(|i| r.finite(i))
+                .map(|i| {
+                    let (lo, hi, what) = range(i);
+                    r.within(i, lo, hi, what)
+                })
                 .collect::<Result<Vec<f64>, _>>()?;
             Ok(GpsIns {
                 t: v[0],
@@ -590,6 +672,18 @@ impl<'a> Table<'a> {
             format!("[{}] {key}", self.name)
         };
         DatasetError::new(INFO, format!("{key}: {message}"))
+    }
+
+    /// Err on a key that is not one of `keys` (a misspelt key would silently drop the
+    /// value it was meant to set).
+    fn only(&self, keys: &[&str]) -> Result<&Self, DatasetError> {
+        match self.t.keys().find(|k| !keys.contains(&k.as_str())) {
+            Some(k) => Err(self.err(
+                k,
+                format!("unknown key; expected one of {}", keys.join(", ")),
+            )),
+            None => Ok(self),
+        }
     }
 
     fn sub(&self, name: &'static str, required: bool) -> Result<Option<Table<'a>>, DatasetError> {
@@ -645,9 +739,11 @@ impl<'a> Table<'a> {
     }
 
     fn size(&self, key: &str) -> Result<u32, DatasetError> {
-        let range = format!("an integer in [1, {}]", u32::MAX);
+        let range = format!("an integer in [16, {MAX_IMAGE_SIDE}]");
         match self.t.get(key) {
-            Some(toml::Value::Integer(i)) if (1..=u32::MAX as i64).contains(i) => Ok(*i as u32),
+            Some(toml::Value::Integer(i)) if (16..=MAX_IMAGE_SIDE as i64).contains(i) => {
+                Ok(*i as u32)
+            }
             Some(v) => Err(self.err(key, format!("expected {range}, found {v}"))),
             None => Err(self.err(key, format!("missing, expected {range}"))),
         }
@@ -693,11 +789,15 @@ fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
         }
     })?;
     let root = Table { name: "", t: &root };
+    // other tables and top-level keys are left to other tools; srecal's own tables
+    // must hold only srecal's keys
     let camera = root.sub("camera", true)?.expect("required");
+    camera.only(&["width", "height", "f0", "cx0", "cy0", "pixel_sigma"])?;
     let stereo = root.sub("stereo", true)?.expect("required");
+    stereo.only(&["baseline_nominal_m"])?;
     let base = camera.nominal(None)?;
     let per_camera = |name| match root.sub(name, false)? {
-        Some(t) => t.nominal(Some(base)),
+        Some(t) => t.only(&["f0", "cx0", "cy0"])?.nominal(Some(base)),
         None => Ok(base),
     };
     let key = "baseline_nominal_m";
@@ -717,7 +817,14 @@ fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
     };
     let system = match root.sub("system", false)? {
         Some(t) => Some(SystemNominal {
-            lever_arm_nominal_m: t.vec3("lever_arm_nominal_m", any, "")?,
+            lever_arm_nominal_m: t
+                .only(&[
+                    "lever_arm_nominal_m",
+                    "rotvec_camera_to_body_nominal_deg",
+                    "lever_arm_sigma_m",
+                    "rotvec_camera_to_body_sigma_deg",
+                ])?
+                .vec3("lever_arm_nominal_m", any, "")?,
             rotvec_camera_to_body_nominal_deg: t.vec3(
                 "rotvec_camera_to_body_nominal_deg",
                 any,
@@ -739,7 +846,7 @@ fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
         Some(v) => return Err(root.err("description", format!("expected a string, found {v}"))),
         None => String::new(),
     };
-    Ok(DatasetInfo {
+    let info = DatasetInfo {
         width: camera.size("width")?,
         height: camera.size("height")?,
         left: per_camera("left")?,
@@ -748,7 +855,52 @@ fn read_info(text: &str) -> Result<DatasetInfo, DatasetError> {
         baseline_nominal_m,
         system,
         description,
-    })
+    };
+    check_geometry(
+        (info.width, info.height),
+        [&info.left, &info.right],
+        info.baseline_nominal_m[0],
+    )
+    .map_err(|e| DatasetError::new(INFO, e))?;
+    Ok(info)
+}
+
+/// What every reader (dataset.toml, KITTI, EuRoC) requires of a stereo pair, as the
+/// configuration does: an image size within [16, MAX_IMAGE_SIDE], a focal length in
+/// (0, 1e5] px, the principal point inside the image, and the right camera to the right
+/// (baseline x in (0, 5] m). Err says which value and what it is.
+pub fn check_geometry(
+    (width, height): (u32, u32),
+    nominal: [&Nominal; 2],
+    baseline_x: f64,
+) -> Result<(), String> {
+    let side = 16..=MAX_IMAGE_SIDE;
+    if !side.contains(&width) || !side.contains(&height) {
+        return Err(format!(
+            "image size {width}×{height}: each side must be within [16, {MAX_IMAGE_SIDE}] px"
+        ));
+    }
+    for (name, n) in ["left", "right"].into_iter().zip(nominal) {
+        if !(n.f0 > 0.0 && n.f0 <= 1e5) {
+            return Err(format!("{name} f0 {}: expected (0, 1e5] px", n.f0));
+        }
+        let (w, h) = (width as f64 - 1.0, height as f64 - 1.0);
+        if !((0.0..=w).contains(&n.cx0) && (0.0..=h).contains(&n.cy0)) {
+            return Err(format!(
+                "{name} principal point ({}, {}) is outside the {width}×{height} image \
+                 ([0, {w}] × [0, {h}])",
+                n.cx0, n.cy0
+            ));
+        }
+    }
+    let b = baseline_x;
+    if !(b > 0.0 && b <= 5.0) {
+        return Err(format!(
+            "baseline x {b} m: expected (0, 5] (the right camera's centre in the left \
+             camera's frame: x is to the right)"
+        ));
+    }
+    Ok(())
 }
 
 /// dataset.toml in a fixed, readable key order (a `toml::Table` would sort the keys).

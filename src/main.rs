@@ -86,8 +86,8 @@ enum Command {
         /// Epoch from which the stereo rotation is bumped (with --bump-deg)
         #[arg(long)]
         bump_epoch: Option<u32>,
-        /// The bump as a rotation vector in degrees: X,Y,Z
-        #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.1, 0.0, 0.0])]
+        /// The bump as a rotation vector in degrees: X,Y,Z (each within ±10)
+        #[arg(long, value_delimiter = ',', default_values_t = [0.1, 0.0, 0.0], allow_negative_numbers = true)]
         bump_deg: Vec<f64>,
         /// Also render left/NNNNNN.pgm and right/NNNNNN.pgm through the true cameras
         #[arg(long)]
@@ -268,6 +268,11 @@ fn run(cli: Cli) -> Result<()> {
                     "unknown preset {preset:?}: the only preset is \"paper\""
                 ));
             }
+            if bump_deg.len() != 3 || !bump_deg.iter().all(|d| d.abs() <= 10.0) {
+                return Err(format!(
+                    "--bump-deg takes three angles X,Y,Z in degrees, each within ±10; found {bump_deg:?}"
+                ));
+            }
             let o = SimOptions {
                 points_per_epoch: points,
                 pixel_sigma: noise,
@@ -421,6 +426,9 @@ fn run(cli: Cli) -> Result<()> {
             pace_ms,
         } => {
             let ds = Dataset::read(&dataset).map_err(|e| e.to_string())?;
+            if let Some(note) = ds.skipped_note() {
+                eprintln!("srecal: {note}");
+            }
             let (prior, errors) = match config {
                 Some(p) => read_calibrate_config(&p)?,
                 None => (PriorSigmas::default(), ErrorModel::DEFAULT.into()),
@@ -446,8 +454,11 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn check_sim(o: &SimOptions) -> Result<()> {
-    if !(o.pixel_sigma >= 0.0 && o.pixel_sigma.is_finite()) {
-        return Err("--noise must be a finite number ≥ 0 (px)".into());
+    if !(o.pixel_sigma > 0.0 && o.pixel_sigma.is_finite()) {
+        // it is also the dataset's stated pixel_sigma, which the estimator weights by
+        return Err(
+            "--noise must be a finite number > 0 (px; e.g. 1e-6 for noise-free data)".into(),
+        );
     }
     if !(0.0..=0.9).contains(&o.outlier_fraction) {
         return Err("--outliers must be within 0..0.9".into());
@@ -480,6 +491,16 @@ fn calibrate_dataset(
         ModeArg::Full => Mode::Full,
         ModeArg::Paper => Mode::Paper,
     };
+    let outputs = [
+        (out, "--out"),
+        (stream, "--stream"),
+        (persisting.state.as_deref(), "--state"),
+    ];
+    for (p, what) in outputs {
+        if let Some(p) = p {
+            check_output(p, what)?;
+        }
+    }
     let mut stream_file = match stream {
         // whole lines reach the file as they are written, whenever the run ends
         Some(p) => Some(std::io::LineWriter::new(
@@ -619,18 +640,32 @@ fn emit(text: &str) -> Result<()> {
     }
 }
 
-/// Write to a temporary file, fsync, rename over the target, fsync the directory.
+/// Write atomically (`persist::write_atomic`: temporary file, fsync, rename, fsync the
+/// folder), the error naming the file.
 fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let err = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).map_err(err)?;
-    f.write_all(text.as_bytes()).map_err(err)?;
-    f.sync_all().map_err(err)?;
-    std::fs::rename(&tmp, path).map_err(err)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(err)?;
+    srecal::persist::write_atomic(path, text.as_bytes())
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// An output file of a run, checked before the run: its folder exists and it is not a
+/// folder itself (found only at the end, a run's work was lost).
+fn check_output(path: &Path, what: &str) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(format!(
+            "{what} {}: the folder {} does not exist",
+            path.display(),
+            dir.display()
+        ));
+    }
+    if path.is_dir() {
+        return Err(format!(
+            "{what} {}: is a folder; give a file name",
+            path.display()
+        ));
     }
     Ok(())
 }

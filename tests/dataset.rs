@@ -235,7 +235,7 @@ fn optional_parts_round_trip_and_stale_files_are_removed() {
 fn toml_variants() {
     let toml = "[camera]\nwidth = 640\nheight = 480\nf0 = 686\ncx0 = 319.5\ncy0 = 239\npixel_sigma = 1\n\
         [left]\ncx0 = 300.0\n[right]\nf0 = 700.5\n\
-        [stereo]\nbaseline_nominal_m = [0.65, 0.01, 0]\nunknown_key = \"x\"\n\
+        [stereo]\nbaseline_nominal_m = [0.65, 0.01, 0]\n\
         [prior]\nanything = [1, 2]\n";
     let d = read("toml-variants", &[("dataset.toml", Some(toml))]);
     assert_eq!(
@@ -429,6 +429,53 @@ fn bad_fields_name_line_and_column() {
     );
 }
 
+/// Values that parse but cannot be: each names its line, column and range.
+#[test]
+fn implausible_values_name_line_and_column() {
+    let cases: [(&str, String, &str); 7] = [
+        (
+            "epochs.csv",
+            "epoch,t\n0,1000\n1,900\n".into(),
+            "epochs.csv line 3, column 2 (t): t 900 after t 1000 of epoch 0: exposure times must increase",
+        ),
+        (
+            "epochs.csv",
+            "epoch,t\n0,0\n1,2e10\n".into(),
+            "epochs.csv line 3, column 2 (t): expected a time in seconds in [0, 10000000000], found 20000000000",
+        ),
+        (
+            "epochs.csv",
+            "epoch,t\n".into(),
+            "epochs.csv: no epochs: the file has its header only",
+        ),
+        (
+            "gpsins.csv",
+            format!("{GPS_HEADER}0,95,13,40,0,0,0\n"),
+            "gpsins.csv line 2, column 2 (lat_deg): expected a latitude in [-90, 90], found 95",
+        ),
+        (
+            "gpsins.csv",
+            format!("{GPS_HEADER}0,52,13,40,0,91,0\n"),
+            "gpsins.csv line 2, column 6 (pitch_deg): expected a pitch (deg) in [-90, 90]",
+        ),
+        (
+            "gpsins.csv",
+            format!("{GPS_HEADER},sd_n_m,sd_e_m,sd_d_m,sd_roll_deg,sd_pitch_deg,sd_heading_deg\n0,52,13,40,0,0,0,0.02,0.02,0,0.1,0.1,0.1\n")
+                .replacen("\n,", ",", 1),
+            "gpsins.csv line 2, column 10 (sd_d_m): expected a standard deviation in",
+        ),
+        (
+            "tracks.csv",
+            format!("{TRACKS_HEADER}7,1,1,1,1,1,1,1,1\n1,NaN,1,1,1,1,1,1,1\n"),
+            "tracks.csv: none of its 2 rows is usable: 1 with a pixel that is not a finite number, 1 for an epoch",
+        ),
+    ];
+    for (i, (file, text, want)) in cases.iter().enumerate() {
+        let m = error(&format!("implausible-{i}"), &[(file, Some(text))]);
+        assert_contains(&m, &[want]);
+    }
+}
+
 #[test]
 fn wrong_field_counts() {
     let truncated = format!("{TRACKS_HEADER}1,1,1,1,1,1,1,1,1\n2,1,1,1,1,1");
@@ -485,7 +532,27 @@ fn bad_toml_names_the_key_and_range() {
         ),
         (
             with("width = 640", "width = 0"),
-            "[camera] width: expected an integer in [1, 4294967295], found 0",
+            "[camera] width: expected an integer in [16, 16384], found 0",
+        ),
+        (
+            with("width = 640", "width = 4000000000"),
+            "[camera] width: expected an integer in [16, 16384], found 4000000000",
+        ),
+        (
+            with("cx0 = 319.5", "cx0 = 700"),
+            "left principal point (700, 239.5) is outside the 640×480 image",
+        ),
+        (
+            with("baseline_nominal_m = 0.65", "baseline_nominal_m = -0.65"),
+            "baseline x -0.65 m: expected (0, 5]",
+        ),
+        (
+            format!("{TOML}unknown_key = 1\n"),
+            "[stereo] unknown_key: unknown key; expected one of baseline_nominal_m",
+        ),
+        (
+            format!("{TOML}[system]\nlever_arm_sigma = [0.1, 0.1, 0.1]\n"),
+            "[system] lever_arm_sigma: unknown key",
         ),
         (
             with("height = 480", "height = 480.5"),

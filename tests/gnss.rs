@@ -575,6 +575,53 @@ fn nmea_talkers_heights_and_dates() {
     assert_eq!(records[4].t, Some(jan1 + 2.0));
 }
 
+/// One RMC with a far-off date (a valid one, good checksum) does not re-date the
+/// clock; three in a row do. A time of day that wraps away from midnight is a jump
+/// within the day, not tomorrow (reviewer's inputs: an RMC dated 2069, a GGA 000000.00
+/// at 12:35 stamped as the next midnight).
+#[test]
+fn nmea_dates_move_only_by_a_day_unless_repeated() {
+    let mar23 = 1_711_152_000.0; // 2024-03-23T00:00:00Z
+    let gga = |hms: &str| {
+        nmea(&format!(
+            "GPGGA,{hms},5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,"
+        ))
+    };
+    let rmc = |hms: &str, date: &str| {
+        nmea(&format!(
+            "GPRMC,{hms},A,5321.6802,N,00630.3372,W,1.0,90.0,{date},,,A"
+        ))
+    };
+    let stream = [
+        nmea("GPZDA,123500.00,23,03,2024,00,00"),
+        rmc("123501.00", "230369"),
+        gga("123502.00"),
+        gga("000000.00"),
+        rmc("123503.00", "230369"),
+        rmc("123504.00", "230369"),
+        gga("123505.00"),
+    ]
+    .join("\r\n");
+    let (records, s) = run(stream.as_bytes());
+    assert_eq!(s.records, 7, "{s}");
+    let t: Vec<f64> = records.iter().map(|r| r.t.unwrap()).collect();
+    let sod = |h: f64, m: f64, s: f64| 3600.0 * h + 60.0 * m + s;
+    assert_eq!(
+        t[1],
+        mar23 + sod(12.0, 35.0, 1.0),
+        "a lone far-off date is not taken"
+    );
+    assert_eq!(t[2], mar23 + sod(12.0, 35.0, 2.0));
+    assert_eq!(t[3], mar23, "a jump within the day, not the next midnight");
+    let mar23_2069 = mar23 + 16_436.0 * 86_400.0; // 45 years later, same day
+    assert_eq!(
+        t[5],
+        mar23_2069 + sod(12.0, 35.0, 4.0),
+        "three in a row re-date"
+    );
+    assert_eq!(t[6], mar23_2069 + sod(12.0, 35.0, 5.0));
+}
+
 #[test]
 fn nan_and_empty_fields() {
     // NaN in an optional field is absent; in a required one the record is invalid.
@@ -676,6 +723,11 @@ fn framing_counts_junk_truncation_and_overlong_lines() {
         let line = format!("${}\n", "A".repeat(len - 1));
         assert_eq!(run(line.as_bytes()).1.overlong_lines, over);
     }
+    // A sentence glued to an over-long line is kept, as after any other line.
+    let glued = format!("$GPGGA,{}{}\r\n", "1".repeat(600), nmea("GPHDT,274.07,T"));
+    let (records, s) = run(glued.as_bytes());
+    assert_eq!((s.overlong_lines, records.len()), (1, 1), "{s}");
+    assert_eq!(records[0].heading_deg, Some(274.07));
     // Every prefix of a sentence (a stream cut anywhere) is handled.
     for cut in 0..gga.len() {
         let (records, s) = run(&gga.as_bytes()[..cut]);

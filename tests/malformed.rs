@@ -437,6 +437,10 @@ const DATASET_FILES: [&str; 5] = [
 fn read_dataset(dir: &Path, file: &str, bytes: &[u8]) -> Result<Result<Dataset, String>, String> {
     match Dataset::read(dir) {
         Ok(ds) => Ok(Ok(ds)),
+        // a cut epochs.csv that still reads leaves tracks.csv's rows without their epochs
+        Err(e) if file == "epochs.csv" && e.file == "tracks.csv" && e.message.contains(file) => {
+            Ok(Err(e.to_string()))
+        }
         Err(e) if e.file != file => Err(format!("error names {} ({e})", e.file)),
         Err(e) if e.line.is_some_and(|l| l == 0 || l > lines_of(bytes)) => {
             Err(format!("error line beyond the file ({e})"))
@@ -1747,21 +1751,24 @@ fn dataset_with_times(dir: &Path, times: &[&str], images: bool) {
 
 /// Regression: a dataset whose epoch times are finite but too far apart for a
 /// `Duration` / `Instant` panicked in real-time pacing ("cannot convert float seconds to
-/// Duration", "overflow when adding duration to instant").
+/// Duration", "overflow when adding duration to instant"). The reader now refuses times
+/// from 1e10 s on (nanoseconds written as seconds); below it a frame centuries ahead
+/// is still a timeout, not a panic.
 #[test]
 fn realtime_dataset_frames_far_in_the_future_are_refused_not_panicked() {
+    for late in ["1e20", "1.7976931348623157e308", "1e12"] {
+        let dir = TempDir::new("malformed", &format!("realtime-refused-{late}"));
+        dataset_with_times(&dir.0, &["0", "0.01", late], true);
+        let e = DatasetSource::open(&dir.0, DsSide::Left)
+            .err()
+            .expect("refused");
+        assert!(
+            e.to_string().contains("epochs.csv line 4, column 2 (t)"),
+            "{e}"
+        );
+    }
     let mut f = Findings::default();
-    for (k, late) in [
-        "1e20",
-        "1.8e19",
-        "1e300",
-        "1.7976931348623157e308",
-        "9.2e18",
-        "1e12",
-    ]
-    .iter()
-    .enumerate()
-    {
+    for (k, late) in ["9.9e9", "1e10", "4e9"].iter().enumerate() {
         let dir = TempDir::new("malformed", &format!("realtime-{k}"));
         dataset_with_times(&dir.0, &["0", "0.01", late], true);
         let what = format!("epoch times 0, 0.01, {late}");
@@ -1784,18 +1791,22 @@ fn realtime_dataset_frames_far_in_the_future_are_refused_not_panicked() {
 }
 
 /// The same through `srecal replay --realtime` on a dataset without images (its frames
-/// are the epoch times alone): the pipeline's capture threads must not panic.
+/// are the epoch times alone): refused at once with where, no pipeline thread panics
+/// (before the reader's time limit, the capture threads panicked on such times).
 #[test]
 fn realtime_replay_of_far_epoch_times_does_not_panic() {
     install_hook();
     let dir = TempDir::new("malformed", "realtime-replay");
-    dataset_with_times(&dir.0, &["0", "0.01", "1e20", "0.02"], false);
+    dataset_with_times(&dir.0, &["0", "0.01", "1e20", "2e20"], false);
     let before = UNGUARDED_PANICS.load(Ordering::Relaxed);
     let summary = srecal::daemon::replay(&dir.0, true, false, Box::new(srecal::pipeline::NullSink));
     let after = UNGUARDED_PANICS.load(Ordering::Relaxed);
     assert_eq!(after, before, "a pipeline thread panicked: {summary:?}");
-    let summary = summary.unwrap();
-    assert!(summary.epochs >= 2, "{summary}");
+    let e = summary.err().expect("refused");
+    assert!(
+        e.to_string().contains("epochs.csv line 4, column 2 (t)"),
+        "{e}"
+    );
 }
 
 /// Regressions of `srecal export`: a document whose grid maps to NaN made nalgebra's SVD

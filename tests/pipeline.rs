@@ -582,6 +582,7 @@ fn record_rig(name: &str) -> RecordRig {
     for c in [&mut cfg.cameras.left, &mut cfg.cameras.right] {
         (c.width, c.height) = (64, 48);
     }
+    (cfg.camera.f0, cfg.camera.cx0, cfg.camera.cy0) = (69.0, 31.5, 23.5);
     let serial = SerialConfig {
         path: link,
         ..SerialConfig::default()

@@ -267,7 +267,41 @@ fn kitti_malformed() {
     assert_eq!((e.file.clone(), e.line), (ts.clone(), Some(4)));
     fs::copy(src.join("oxts/timestamps.txt"), &ts).unwrap();
 
+    let backwards =
+        fs::read_to_string(&ts)
+            .unwrap()
+            .replacen("13:02:26.074347616", "13:02:25.074347616", 1);
+    fs::write(&ts, backwards).unwrap();
+    let e = kitti::read(&drive).unwrap_err();
+    assert_eq!((e.file.clone(), e.line), (ts.clone(), Some(2)), "{e}");
+    assert!(
+        e.to_string().contains("a time after the previous line's"),
+        "{e}"
+    );
+    fs::copy(src.join("oxts/timestamps.txt"), &ts).unwrap();
+
+    // what every reader requires of the geometry (a huge size sized frame buffers from it)
     let calib = drive.parent().unwrap().join("calib_cam_to_cam.txt");
+    let good = fs::read_to_string(&calib).unwrap();
+    for (from, to, says) in [
+        (
+            "S_rect_00: 1.242000e+03 3.750000e+02",
+            "S_rect_00: 1e12 1e12",
+            "image size",
+        ),
+        ("-3.875744e+02", "3.875744e+02", "baseline x -0.537"),
+    ] {
+        fs::write(&calib, good.replacen(from, to, 1)).unwrap();
+        let e = srecal::daemon::replay(&drive, false, false, Box::new(srecal::pipeline::NullSink))
+            .err()
+            .expect("refused");
+        assert!(
+            e.to_string().contains("calib_cam_to_cam.txt") && e.to_string().contains(says),
+            "{e}"
+        );
+    }
+    fs::write(&calib, &good).unwrap();
+
     let text = fs::read_to_string(&calib).unwrap();
     let cut = text.find("P_rect_01").unwrap() + 40;
     fs::write(&calib, &text[..cut]).unwrap();
@@ -310,6 +344,17 @@ fn euroc_malformed() {
     eprintln!("{e}");
     assert_eq!(e.file, yaml0);
     assert!(e.line.is_some());
+    fs::copy(src.join("cam0/sensor.yaml"), &yaml0).unwrap();
+
+    fs::write(
+        &yaml0,
+        text_replace(&src.join("cam0/sensor.yaml"), "458.654", "-458.654"),
+    )
+    .unwrap();
+    let e = srecal::daemon::replay(&mav0, false, false, Box::new(srecal::pipeline::NullSink))
+        .err()
+        .expect("refused");
+    assert!(e.to_string().contains("left f0 -458.654"), "{e}");
     fs::copy(src.join("cam0/sensor.yaml"), &yaml0).unwrap();
 
     let csv = mav0.join("cam0/data.csv");

@@ -64,6 +64,8 @@ impl Framer {
             match self.state {
                 State::Idle if restarts(b) || b == b'%' => self.begin(b),
                 State::Idle => self.junk_bytes += u64::from(!is_eol(b)),
+                // a start character ends the over-long line as it ends any other
+                State::Skip if restarts(b) => self.begin(b),
                 State::Skip => {
                     if is_eol(b) {
                         self.state = State::Idle;

@@ -15,13 +15,23 @@ const KNOT: f64 = 1852.0 / 3600.0;
 pub(crate) struct Clock {
     /// Days since 1970-01-01 of the latest time, and that time as seconds of day.
     day: Option<(i64, f64)>,
+    /// A date more than a day off the clock's, and how many dated sentences in a row
+    /// have said it: one wrong date (a receiver's power-on date, a corrupt sentence
+    /// with a good checksum) must not re-date everything after it.
+    other: Option<(i64, u8)>,
 }
+
+/// Dated sentences in a row that move the date by more than a day.
+const REDATE_AFTER: u8 = 3;
+/// How close to midnight (s) a time must be for a wrap of the time of day to be a
+/// midnight roll-over, not a time jump within the day.
+const NEAR_MIDNIGHT: f64 = 3600.0;
 
 impl Clock {
     /// `t` of a sentence with time of day `sod` and, when it carries one, date `day`.
     pub fn time(&mut self, sod: Option<f64>, day: Option<i64>) -> (Option<f64>, Option<TimeRef>) {
         let Some(sod) = sod else { return (None, None) };
-        let (t, time_ref) = match day {
+        let (t, time_ref) = match day.filter(|&d| self.date_agrees(d)) {
             Some(day) => {
                 self.day = Some((day, sod));
                 (day as f64 * DAY + sod, TimeRef::UtcUnix)
@@ -31,16 +41,38 @@ impl Clock {
         (Some(t), Some(time_ref))
     }
 
-    /// A time-only sentence. A jump back by more than half a day is a midnight
-    /// roll-over; a jump forward by as much is a late sentence from the day before.
+    /// Whether date `day` may set the clock: within a day of it, or said by
+    /// REDATE_AFTER dated sentences in a row.
+    fn date_agrees(&mut self, day: i64) -> bool {
+        let Some((today, _)) = self.day else {
+            return true;
+        };
+        if (day - today).abs() <= 1 {
+            self.other = None;
+            return true;
+        }
+        let seen = match self.other {
+            Some((d, n)) if d == day => n + 1,
+            _ => 1,
+        };
+        self.other = Some((day, seen));
+        seen >= REDATE_AFTER
+    }
+
+    /// A time-only sentence. The time of day wrapping from late to early is a midnight
+    /// roll-over; from early to late, a late sentence from the day before; any other
+    /// jump stays on the day (a jump in time, for the time line to judge).
     fn stamp(&mut self, sod: f64) -> (f64, TimeRef) {
         let Some((today, last)) = self.day else {
             return (sod, TimeRef::UtcSod);
         };
-        let day = match sod - last {
-            d if d < -DAY / 2.0 => today + 1,
-            d if d > DAY / 2.0 => today - 1,
-            _ => today,
+        let (late, early) = (|x: f64| x > DAY - NEAR_MIDNIGHT, |x: f64| x < NEAR_MIDNIGHT);
+        let day = if late(last) && early(sod) {
+            today + 1
+        } else if early(last) && late(sod) {
+            today - 1
+        } else {
+            today
         };
         if day >= today {
             self.day = Some((day, sod));

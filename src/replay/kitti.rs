@@ -149,6 +149,13 @@ fn read_timestamps(path: &Path, date: &mut Option<String>) -> Result<Vec<f64>, R
             }
             _ => {}
         }
+        if let Some(&last) = out.last().filter(|&&last| t <= last) {
+            return Err(ReplayError::new(
+                path,
+                Some(i + 1),
+                format!("a time after the previous line's ({last} s of day), got {t} s"),
+            ));
+        }
         out.push(t);
     }
     Ok(out)
