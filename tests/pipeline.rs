@@ -811,3 +811,143 @@ fn run_until_it_stops(
     let summary = p.join();
     finished.then_some(summary)
 }
+
+/// Frames with the given (sequence, t_ns) list, unpaced (a stream a camera could give).
+struct Listed {
+    frames: Vec<(u32, u64)>,
+    next: usize,
+    name: &'static str,
+}
+
+impl srecal::capture::FrameSource for Listed {
+    fn next_frame(
+        &mut self,
+        buf: &mut srecal::capture::FrameBuf,
+        _timeout: Duration,
+    ) -> Result<srecal::capture::FrameMeta, srecal::capture::CaptureError> {
+        let Some(&(sequence, t_mono_ns)) = self.frames.get(self.next) else {
+            return Err(srecal::capture::CaptureError::End);
+        };
+        self.next += 1;
+        buf.resize(32, 24);
+        Ok(srecal::capture::FrameMeta {
+            sequence,
+            t_mono_ns,
+            width: 32,
+            height: 24,
+        })
+    }
+
+    fn name(&self) -> &str {
+        self.name
+    }
+}
+
+/// Runs a pipeline over listed frames to its end (failing, not hanging, after 20 s).
+fn run_listed(
+    left: Vec<(u32, u64)>,
+    right: Vec<(u32, u64)>,
+    time: srecal::pipeline::TimeSource,
+    calibrator: srecal::calibrator::Calibrator,
+    features: Box<dyn srecal::pipeline::FeatureInput>,
+) -> Vec<Document> {
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let p = Pipeline::start(
+        Inputs {
+            left: Box::new(Listed {
+                frames: left,
+                next: 0,
+                name: "left",
+            }),
+            right: Box::new(Listed {
+                frames: right,
+                next: 0,
+                name: "right",
+            }),
+            gnss: GnssInput::None,
+            features,
+            calibrator,
+            sink: Box::new(ChannelSink(tx)),
+            persistence: None,
+            nav_tap: None,
+        },
+        Settings {
+            time,
+            backpressure: srecal::pipeline::Backpressure::Block,
+            expect_gnss: false,
+            gnss_wait: Duration::ZERO,
+            frame_size: (32, 24),
+            status_every: Duration::from_secs(3600),
+            pair_tolerance_ns: 1_000_000,
+            ..Settings::default()
+        },
+    );
+    let end = Instant::now() + Duration::from_secs(20);
+    while !p.is_finished() {
+        if Instant::now() > end {
+            p.stop();
+            panic!("the pipeline hung ({} documents)", rx.try_iter().count());
+        }
+        thread::sleep(Duration::from_millis(10));
+    }
+    p.join();
+    rx.try_iter().collect()
+}
+
+/// A replay whose left images start 10 frames late: the right frames that can never
+/// pair are handed back at once (they were queued; with both queues full the replay hung,
+/// and went on hanging after stop; reviewer's case).
+#[test]
+fn a_replay_with_one_side_starting_late_runs_to_its_end() {
+    let t = |k: u32| 1_000_000_000 + u64::from(k) * 100_000_000;
+    let right: Vec<_> = (0..50).map(|k| (k, t(k))).collect();
+    let left: Vec<_> = (10..50).map(|k| (k, t(k))).collect();
+    let cal = srecal::daemon::calibrator(&Config::default(), None);
+    let docs = run_listed(
+        left,
+        right,
+        srecal::pipeline::TimeSource::Recorded,
+        cal,
+        Box::new(srecal::pipeline::NoFeatures),
+    );
+    assert_eq!(docs.iter().filter(|d| d.epoch >= 10).count(), 40);
+}
+
+/// A camera that re-enumerates counts its frames from 0 again: the epochs go on after a
+/// gap (they restarted at 0 and every later one was refused as old: step 1 froze).
+#[test]
+fn a_camera_counting_from_zero_again_continues_the_epochs() {
+    let ds = sim_rows();
+    let cal = srecal::calibrator::Calibrator::new(
+        srecal::offline::nominal_calibration(&ds),
+        srecal::offline::config(&ds, srecal::estimator::Mode::Full, &Default::default()),
+        None,
+        srecal::calibrator::DriftConfig::default(),
+    );
+    let t = |k: u32| 1_000_000_000 + u64::from(k) * 100_000_000;
+    let frames: Vec<(u32, u64)> = (0..40)
+        .map(|k| (k, t(k)))
+        .chain((0..39).map(|k| (k, t(40 + k))))
+        .collect();
+    let docs = run_listed(
+        frames.clone(),
+        frames,
+        srecal::pipeline::TimeSource::Gnss,
+        cal,
+        Box::new(DatasetRows::new(ds.rows.clone())),
+    );
+    let epochs: Vec<u64> = docs.iter().map(|d| d.epoch).collect();
+    assert!(epochs.windows(2).all(|w| w[1] > w[0]), "{epochs:?}");
+    assert_eq!(
+        (epochs.len(), epochs[39], epochs[40]),
+        (79, 39, 41),
+        "a gap at the restart"
+    );
+    let (before, end) = (&docs[39], docs.last().unwrap());
+    assert!(
+        end.left.sigma.f < 0.9 * before.left.sigma.f,
+        "step 1 went on: {} → {}",
+        before.left.sigma.f,
+        end.left.sigma.f
+    );
+}

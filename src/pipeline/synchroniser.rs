@@ -98,7 +98,34 @@ struct Sync {
     pairer: Pairer<FrameMsg>,
     stamps: [StampCheck; 2],
     pending: Deque<Pending, 4>,
-    first_sequence: Option<u32>,
+    epochs: EpochCounter,
+}
+
+/// Live epoch numbers from the left camera's frame sequence: its differences within one
+/// stream (a dropped frame is a gap), and after the stream starts again (a reconnected
+/// camera counts from 0) on from the last epoch after a gap, so that epochs keep
+/// increasing (they went back to 0, and step 1 refused every later epoch as old).
+#[derive(Default)]
+struct EpochCounter {
+    /// The stream's first sequence and the epoch it is.
+    base: Option<(u32, u32)>,
+    /// The last sequence seen and its epoch.
+    last: Option<(u32, u32)>,
+}
+
+impl EpochCounter {
+    fn index(&mut self, sequence: u32) -> u32 {
+        let (first, epoch0) = match (self.base, self.last) {
+            (Some(b), Some((seq, _))) if sequence > seq => b,
+            // a new stream: one epoch left out, so no track links across the restart
+            (_, Some((_, epoch))) => (sequence, epoch.saturating_add(2)),
+            (_, None) => (sequence, 0),
+        };
+        self.base = Some((first, epoch0));
+        let index = epoch0.saturating_add(sequence - first);
+        self.last = Some((sequence, index));
+        index
+    }
 }
 
 impl Sync {
@@ -120,7 +147,7 @@ impl Sync {
             pairer: Pairer::new(settings.pair_tolerance_ns),
             stamps: [StampCheck::default(); 2],
             pending: Deque::new(),
-            first_sequence: None,
+            epochs: EpochCounter::default(),
             frames: io.frames,
             gnss: io.gnss.rx,
             out: io.out,
@@ -136,7 +163,7 @@ impl Sync {
         let mut gnss = self.gnss.clone();
         let tick = Duration::from_millis(20);
         let mut open = [true, true];
-        while open[0] || open[1] {
+        while (open[0] || open[1]) && !self.shared.stop.load(Ordering::Relaxed) {
             // Replaying, a side that is ahead waits in its queue: no frame is lost to it.
             let blocking = self.settings.backpressure == super::Backpressure::Block;
             let full = |s: Side| blocking && self.pairer.waiting(s) >= crate::sync::pair::DEPTH - 1;
@@ -217,10 +244,9 @@ impl Sync {
         };
         counters.pairs.fetch_add(1, Ordering::Relaxed);
         // a recording's sequence is its epoch number; live, epochs count from the first pair
-        let first = *self.first_sequence.get_or_insert(l.meta.sequence);
         let index = match self.settings.time {
             TimeSource::Recorded => l.meta.sequence,
-            TimeSource::Gnss => l.meta.sequence.wrapping_sub(first),
+            TimeSource::Gnss => self.epochs.index(l.meta.sequence),
         };
         if self.pending.is_full() {
             self.resolve_front(true);

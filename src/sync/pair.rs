@@ -97,6 +97,17 @@ impl<T> Pairer<T> {
                 Side::Right => (partner, item),
             });
         }
+        // older than everything waiting on the other side: its partner is gone (queued,
+        // it filled both queues of a blocking replay whose one side started late, and
+        // the replay waited for ever)
+        if self.waiting[other]
+            .front()
+            .is_some_and(|(t, _)| t_ns + self.tolerance_ns < *t)
+        {
+            self.counters.unpaired[side.index()] += 1;
+            unpaired(side, item);
+            return None;
+        }
         if self.waiting[side.index()].is_full() {
             if let Some((_, x)) = self.waiting[side.index()].pop_front() {
                 self.counters.unpaired[side.index()] += 1;
