@@ -253,6 +253,22 @@ impl Calibrator {
         self
     }
 
+    /// Live step 2 ([`with_live_step2`](Self::with_live_step2)) continuing the calibration
+    /// of a saved one, in this run's frames ([`SystemEstimator::in_new_frames`]); a
+    /// snapshot that does not restore is said and step 2 starts afresh.
+    pub fn continuing_live_step2(self, snap: &crate::persist::SystemState) -> Self {
+        let Some(cfg) = self.step2.as_ref().map(|s| *s.estimator.config()) else {
+            return self;
+        };
+        match SystemEstimator::restore(cfg, snap) {
+            Ok(e) => self.with_system_estimator(e.in_new_frames()),
+            Err(e) => {
+                eprintln!("srecal: saved step-2 state not usable ({e}); step 2 starts afresh");
+                self
+            }
+        }
+    }
+
     /// Replaces step 2's estimator (a resumed one); no effect without step 2's inputs.
     pub fn with_system_estimator(mut self, estimator: SystemEstimator) -> Self {
         if let Some(s2) = self.step2.as_mut() {

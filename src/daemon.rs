@@ -149,16 +149,16 @@ pub fn run(cfg: &Config) -> Result<Summary> {
     })?;
     let path = crate::persist::state_path(&cfg.persistence);
     let session = crate::persist::Session::open(&path, cfg.persistence.save_every_s)?;
-    let calibrator = match cfg
+    let saved = cfg
         .persistence
         .resume
-        .then(|| session.resume(nominals(cfg)))
-        .flatten()
-    {
+        .then(|| session.resume(nominals(cfg), cfg.stereo.baseline_nominal_m[0]))
+        .flatten();
+    let calibrator = match &saved {
         Some(saved) => {
             let (nl, nr) = nominals(cfg);
             crate::persist::resume_calibrator(
-                &saved,
+                saved,
                 estimator_config(cfg, nl.f0, nr.f0),
                 None,
                 DriftConfig::default(),
@@ -166,13 +166,8 @@ pub fn run(cfg: &Config) -> Result<Summary> {
         }
         None => calibrator(cfg, None),
     };
-    // step 2 on the solution the synchroniser interpolates to each exposure; a resumed
-    // step 2 is not restored (its n frame was the previous run's first fix)
-    let calibrator = calibrator.with_live_step2(SystemConfig {
-        nominal: cfg.system.nominal().unwrap_or_default(),
-        error_model: cfg.gnss.error_model(),
-        ..SystemConfig::default()
-    });
+    // step 2 on the solution the synchroniser interpolates to each exposure
+    let calibrator = with_live_step2(calibrator, cfg, saved.as_ref());
     eprintln!(
         "srecal: running: cameras {} / {}, GPS/INS {}",
         left.name(),
@@ -624,6 +619,23 @@ impl FeatureInput for Recorder {
                 .unwrap_or_else(|p| p.into_inner())
                 .push(epoch);
         }
+    }
+}
+
+/// Step 2 on the live GPS/INS solution, continuing a saved one's calibration.
+fn with_live_step2(
+    cal: Calibrator,
+    cfg: &Config,
+    saved: Option<&crate::persist::Saved>,
+) -> Calibrator {
+    let cal = cal.with_live_step2(SystemConfig {
+        nominal: cfg.system.nominal().unwrap_or_default(),
+        error_model: cfg.gnss.error_model(),
+        ..SystemConfig::default()
+    });
+    match saved.and_then(|s| s.system.as_ref()) {
+        Some(snap) => cal.continuing_live_step2(snap),
+        None => cal,
     }
 }
 

@@ -523,7 +523,7 @@ fn calibrate_dataset(
     let saved = session
         .as_ref()
         .filter(|_| persisting.resume)
-        .and_then(|s| s.resume((ds.info.left, ds.info.right)));
+        .and_then(|s| s.resume((ds.info.left, ds.info.right), ds.info.baseline_nominal_m[0]));
     let pace = std::time::Duration::from_millis(persisting.pace_ms);
     let cfg = config(ds, mode, prior);
     let cal = match &saved {

@@ -643,9 +643,21 @@ impl Session {
     }
 
     /// The saved state to resume from, or None with a line on stderr saying why the
-    /// configured prior is used instead.
-    pub fn resume(&self, nominal: (Nominal, Nominal)) -> Option<Saved> {
-        match load(&self.path, nominal) {
+    /// configured prior is used instead. `baseline_x`: the configured nominal baseline x,
+    /// step 1's datum, which a state saved for another must not carry in.
+    pub fn resume(&self, nominal: (Nominal, Nominal), baseline_x: f64) -> Option<Saved> {
+        let same_datum = |s: Saved| {
+            let saved = s.stereo.baseline[0];
+            if (saved - baseline_x).abs() <= 1e-9 * baseline_x.abs().max(1.0) {
+                Ok(s)
+            } else {
+                Err(invalid(format!(
+                    "stereo.baseline x was saved as {saved} m, the configuration has {baseline_x} m \
+                     (another rig, or [stereo] baseline_nominal_m changed)"
+                )))
+            }
+        };
+        match load(&self.path, nominal).and_then(same_datum) {
             Ok(s) => {
                 eprintln!(
                     "srecal: resuming from {} (epoch {}, t {}, health {:?})",

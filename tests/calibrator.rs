@@ -230,3 +230,77 @@ fn outliers_high_ends_when_the_pairs_do() {
     );
     assert!(!flagged[299], "still raised 150 epochs after the last pair");
 }
+
+/// A live run restarted (the daemon resumes its state): step 2 goes on from the saved
+/// lever arm, bore-sight and scale in the new run's frames (its n frame is the new
+/// first fix's, step 1's n' the new datum) instead of starting afresh — which held
+/// CALIBRATED back until the next turns and lost the saved step 2 at the first save.
+#[test]
+fn a_restarted_live_step_2_continues_its_calibration() {
+    let o = SimOptions {
+        epochs: 300,
+        points_per_epoch: 250,
+        ..SimOptions::paper(3)
+    };
+    let (ds, _) = simulate_with_truth(&o);
+    let cfg = config(&ds, Mode::Full, &PriorSigmas::default());
+    let live = || {
+        Calibrator::new(
+            nominal_calibration(&ds),
+            cfg.clone(),
+            None,
+            DriftConfig::default(),
+        )
+        .with_live_step2(SystemConfig::default())
+    };
+    let feed = |cal: &mut Calibrator, e: &srecal::dataset::Epoch| {
+        let nav = at(&ds.gpsins, e.t);
+        cal.epoch_with_nav(e.index, e.t, ds.rows_of(e.index), &[], nav)
+            .0
+    };
+    // the first run, saved after epoch 200 (the daemon saves after an epoch)
+    let mut first = live();
+    let (mut saved, mut at_save) = (None, None);
+    for e in ds.epochs.iter().filter(|e| e.index <= 200) {
+        let d = feed(&mut first, e);
+        if e.index == 200 {
+            let s = srecal::persist::capture(&d, first.estimator(), first.system_estimator());
+            (saved, at_save) = (Some(s.unwrap()), d.system);
+        }
+    }
+    let (saved, at_save) = (saved.unwrap(), at_save.expect("step 2 ran by epoch 200"));
+    let mut resumed =
+        srecal::persist::resume_calibrator(&saved, cfg.clone(), None, DriftConfig::default())
+            .with_live_step2(SystemConfig::default())
+            .continuing_live_step2(saved.system.as_ref().unwrap());
+    let mut docs = Vec::new();
+    for e in ds.epochs.iter().filter(|e| e.index > 200) {
+        docs.push(feed(&mut resumed, e));
+    }
+    // at once: no re-initialisation from turns
+    let early = docs[5]
+        .system
+        .as_ref()
+        .expect("step 2 goes on after the restart");
+    for i in 0..3 {
+        let d = (early.lever_arm_m[i] - at_save.lever_arm_m[i]).abs();
+        assert!(
+            d < 0.5 * at_save.sigma.lever_arm_m[i] + 1e-3,
+            "lever arm {i}: moved {d}"
+        );
+    }
+    assert!((early.scale - at_save.scale).abs() < at_save.sigma.scale);
+    // and it ends where the uninterrupted run does, within its sigmas
+    let mut whole = live();
+    let whole_end = ds.epochs.iter().map(|e| feed(&mut whole, e)).last();
+    let whole_end = whole_end.unwrap().system.unwrap();
+    let end = docs.last().unwrap().system.clone().unwrap();
+    for i in 0..3 {
+        let d = (end.lever_arm_m[i] - whole_end.lever_arm_m[i]).abs();
+        assert!(
+            d < end.sigma.lever_arm_m[i],
+            "lever arm {i}: {d} from the run without restart"
+        );
+    }
+    assert!((end.scale - whole_end.scale).abs() < end.sigma.scale);
+}

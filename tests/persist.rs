@@ -302,6 +302,36 @@ fn a_corrupt_state_file_is_reported_and_the_prior_used() {
     assert_eq!(persist::load(&state, nominal(&ds)).unwrap().epoch, 5);
 }
 
+/// A state saved for another nominal baseline (step 1's datum) is refused and kept
+/// aside like any foreign state: it was resumed, its baseline silently the old one.
+#[test]
+fn a_state_saved_for_another_baseline_is_refused() {
+    let dir = TempDir::new("persist", "cli-baseline");
+    let mut ds = dataset(6, 60);
+    ds.write(&dir.join("ds")).unwrap();
+    let state = dir.join("state.json");
+    let run = || {
+        srecal()
+            .arg("calibrate")
+            .arg(dir.join("ds"))
+            .args(["--state", state.to_str().unwrap(), "--resume"])
+            .stdout(Stdio::null())
+            .output()
+            .unwrap()
+    };
+    assert!(run().status.success());
+    ds.info.baseline_nominal_m[0] = 0.5;
+    ds.write(&dir.join("ds")).unwrap();
+    let out = run();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("stereo.baseline x was saved as 0.65 m, the configuration has 0.5 m")
+            && err.contains("state.json.rejected"),
+        "{err}"
+    );
+}
+
 /// The resumed run's first document continues the saved one: the next epoch, and the
 /// saved estimate (that epoch has no previous pose in the new window: nothing moves but
 /// rounding).

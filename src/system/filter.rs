@@ -1203,6 +1203,22 @@ impl SystemEstimator {
         }
     }
 
+    /// This estimator for a run whose n frame (the tangent frame of its first GPS/INS
+    /// solution) and n' frame (step 1's new datum) are new, as a live restart's are: the
+    /// calibration (lever arm, bore-sight, scale) and its information are kept — none
+    /// depends on either frame — and what does is dropped: the carried GPS/INS error
+    /// state (its rows come first in the factor, so dropping them is exact
+    /// marginalisation), C_n'^n's sum, and the pairs buffered while initialising.
+    pub fn in_new_frames(mut self) -> Self {
+        self.buffer.clear();
+        if let Some(f) = self.filter.as_mut() {
+            f.r.rows_mut(0, NE).fill(0.0);
+            f.carried = None;
+            f.kron = SMatrix::zeros();
+        }
+        self
+    }
+
     /// The estimator a snapshot describes, continuing under `cfg` (today's
     /// configuration: the priors already merged are in the snapshot).
     pub fn restore(cfg: SystemConfig, s: &crate::persist::SystemState) -> Result<Self, String> {
