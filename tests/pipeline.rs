@@ -817,6 +817,8 @@ struct Listed {
     frames: Vec<(u32, u64)>,
     next: usize,
     name: &'static str,
+    /// Sequences delivered as an unusable frame (a corrupt MJPEG frame).
+    corrupt: Vec<u32>,
 }
 
 impl srecal::capture::FrameSource for Listed {
@@ -829,6 +831,11 @@ impl srecal::capture::FrameSource for Listed {
             return Err(srecal::capture::CaptureError::End);
         };
         self.next += 1;
+        if self.corrupt.contains(&sequence) {
+            return Err(srecal::capture::CaptureError::Other(format!(
+                "frame {sequence}: corrupt"
+            )));
+        }
         buf.resize(32, 24);
         Ok(srecal::capture::FrameMeta {
             sequence,
@@ -845,25 +852,17 @@ impl srecal::capture::FrameSource for Listed {
 
 /// Runs a pipeline over listed frames to its end (failing, not hanging, after 20 s).
 fn run_listed(
-    left: Vec<(u32, u64)>,
-    right: Vec<(u32, u64)>,
+    left: Listed,
+    right: Listed,
     time: srecal::pipeline::TimeSource,
     calibrator: srecal::calibrator::Calibrator,
     features: Box<dyn srecal::pipeline::FeatureInput>,
-) -> Vec<Document> {
+) -> (Summary, Vec<Document>) {
     let (tx, rx) = crossbeam_channel::unbounded();
     let p = Pipeline::start(
         Inputs {
-            left: Box::new(Listed {
-                frames: left,
-                next: 0,
-                name: "left",
-            }),
-            right: Box::new(Listed {
-                frames: right,
-                next: 0,
-                name: "right",
-            }),
+            left: Box::new(left),
+            right: Box::new(right),
             gnss: GnssInput::None,
             features,
             calibrator,
@@ -890,8 +889,17 @@ fn run_listed(
         }
         thread::sleep(Duration::from_millis(10));
     }
-    p.join();
-    rx.try_iter().collect()
+    let summary = p.join();
+    (summary, rx.try_iter().collect())
+}
+
+fn listed(name: &'static str, frames: Vec<(u32, u64)>) -> Listed {
+    Listed {
+        frames,
+        next: 0,
+        name,
+        corrupt: Vec::new(),
+    }
 }
 
 /// A replay whose left images start 10 frames late: the right frames that can never
@@ -903,9 +911,9 @@ fn a_replay_with_one_side_starting_late_runs_to_its_end() {
     let right: Vec<_> = (0..50).map(|k| (k, t(k))).collect();
     let left: Vec<_> = (10..50).map(|k| (k, t(k))).collect();
     let cal = srecal::daemon::calibrator(&Config::default(), None);
-    let docs = run_listed(
-        left,
-        right,
+    let (_, docs) = run_listed(
+        listed("left", left),
+        listed("right", right),
         srecal::pipeline::TimeSource::Recorded,
         cal,
         Box::new(srecal::pipeline::NoFeatures),
@@ -929,9 +937,9 @@ fn a_camera_counting_from_zero_again_continues_the_epochs() {
         .map(|k| (k, t(k)))
         .chain((0..39).map(|k| (k, t(40 + k))))
         .collect();
-    let docs = run_listed(
-        frames.clone(),
-        frames,
+    let (_, docs) = run_listed(
+        listed("left", frames.clone()),
+        listed("right", frames),
         srecal::pipeline::TimeSource::Gnss,
         cal,
         Box::new(DatasetRows::new(ds.rows.clone())),
@@ -950,4 +958,38 @@ fn a_camera_counting_from_zero_again_continues_the_epochs() {
         before.left.sigma.f,
         end.left.sigma.f
     );
+}
+
+/// One unusable frame now and then (a corrupt MJPEG frame: the stream goes on) is
+/// skipped and counted, not a camera outage: it raised CAMERA_TIMEOUT, taking the state
+/// out of CALIBRATED, and paused the camera for its timeout (reviewer's case). Five in a
+/// row are an outage.
+#[test]
+fn an_unusable_frame_is_skipped_not_an_outage() {
+    let t = |k: u32| 1_000_000_000 + u64::from(k) * 100_000_000;
+    let frames: Vec<_> = (0..40).map(|k| (k, t(k))).collect();
+    let mut left = listed("left", frames.clone());
+    left.corrupt = vec![5, 15, 25];
+    let cal = srecal::daemon::calibrator(&Config::default(), None);
+    let (s, docs) = run_listed(
+        left,
+        listed("right", frames.clone()),
+        srecal::pipeline::TimeSource::Recorded,
+        cal,
+        Box::new(srecal::pipeline::NoFeatures),
+    );
+    assert_eq!(s.camera_timeouts, [0, 0], "{s}");
+    assert!(docs.iter().all(|d| !flagged(d, "CAMERA_TIMEOUT")));
+    assert_eq!((s.frames, docs.len()), ([37, 40], 37), "{s}");
+    let mut left = listed("left", frames.clone());
+    left.corrupt = (10..16).collect();
+    let cal = srecal::daemon::calibrator(&Config::default(), None);
+    let (s, _) = run_listed(
+        left,
+        listed("right", frames),
+        srecal::pipeline::TimeSource::Recorded,
+        cal,
+        Box::new(srecal::pipeline::NoFeatures),
+    );
+    assert_eq!(s.camera_timeouts, [1, 0], "{s}");
 }

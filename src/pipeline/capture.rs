@@ -39,6 +39,10 @@ pub(super) fn spawn(
     )
 }
 
+/// Unusable frames in a row that make an outage (`CAMERA_TIMEOUT`, and a pause before
+/// the next attempt) rather than a frame skipped.
+const UNUSABLE_OUTAGE: u32 = 5;
+
 fn run(
     side: Side,
     source: &mut dyn FrameSource,
@@ -56,6 +60,7 @@ fn run(
         Flag::RightCamera
     };
     let mut outage = false;
+    let mut unusable_in_a_row = 0;
     while !shared.stop.load(Ordering::Relaxed) {
         let Some(mut buf) = buffer(pool, out, shared, i, blocking) else {
             continue;
@@ -71,6 +76,7 @@ fn run(
                     outage = false;
                 }
                 shared.flags.set(flag, false);
+                unusable_in_a_row = 0;
                 c.frames[i].fetch_add(1, Ordering::Relaxed);
                 let msg = FrameMsg {
                     side,
@@ -89,6 +95,20 @@ fn run(
             Err(CaptureError::End) => {
                 pool.put(buf);
                 break;
+            }
+            // one frame that cannot be used (a corrupt MJPEG frame, an unreadable image)
+            // while the stream goes on: counted and skipped, not an outage
+            Err(CaptureError::Other(e)) if unusable_in_a_row < UNUSABLE_OUTAGE => {
+                pool.put(buf);
+                unusable_in_a_row += 1;
+                let n = c.capture_errors[i].fetch_add(1, Ordering::Relaxed) + 1;
+                if n == 10u64.pow(n.ilog10()) {
+                    eprintln!(
+                        "srecal: camera {} ({}): a frame skipped: {e} ({n} so far)",
+                        side.name(),
+                        source.name()
+                    );
+                }
             }
             Err(e) => {
                 pool.put(buf);
