@@ -378,6 +378,12 @@ pub struct Sync {
     pub pair_tolerance_ms: f64,
     /// Largest GPS/INS gap an epoch may be interpolated across, s.
     pub max_gnss_gap_s: f64,
+    /// How much later than the clock model's prediction for a frame its event mark is,
+    /// ms: the GPS/INS messages' latency (transfer and the receiver's output delay, by
+    /// which the model runs early) less the camera's time-stamp delay after the trigger.
+    /// srecal says when the marks it pairs sit so far from the prediction that they may
+    /// be one frame off (TIME_SYNC), and by how much.
+    pub mark_offset_ms: f64,
 }
 
 impl Default for Sync {
@@ -385,6 +391,7 @@ impl Default for Sync {
         Sync {
             pair_tolerance_ms: 5.0,
             max_gnss_gap_s: 1.0,
+            mark_offset_ms: 0.0,
         }
     }
 }
@@ -848,6 +855,13 @@ impl Config {
             0.0,
             10.0,
             true,
+        )?;
+        range(
+            "sync.mark_offset_ms",
+            self.sync.mark_offset_ms,
+            -500.0,
+            500.0,
+            false,
         )?;
 
         // [estimator]

@@ -497,6 +497,7 @@ fn shared_data(p: &str) -> PathBuf {
 }
 
 fn replay(path: &Path) -> (Summary, Vec<Document>) {
+    let _listening = SIGNALS.read().unwrap_or_else(|p| p.into_inner());
     let (tx, rx) = crossbeam_channel::unbounded();
     let s = srecal::daemon::replay(path, false, false, Box::new(ChannelSink(tx))).unwrap();
     (s, rx.try_iter().collect())
@@ -561,6 +562,10 @@ struct RecordRig {
     _gnss: Receiver,
 }
 
+/// SIGTERM is the process's: the test that raises it must not run beside those whose
+/// pipelines listen for it (a recording stopped early by it).
+static SIGNALS: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
 fn record_rig(name: &str) -> RecordRig {
     let dir = TempDir::new("pipeline", name);
     let clocks = Clocks {
@@ -599,6 +604,7 @@ fn record_rig(name: &str) -> RecordRig {
 
 impl RecordRig {
     fn record(self, out: &Path, seconds: f64) -> (srecal::daemon::Recorded, TempDir) {
+        let _listening = SIGNALS.read().unwrap_or_else(|p| p.into_inner());
         let r = srecal::daemon::record_from(
             out,
             &self.cfg,
@@ -760,6 +766,7 @@ fn a_stage_that_panics_stops_the_pipeline_and_is_named() {
 /// periodic saves had stopped.
 #[test]
 fn a_signal_before_the_pipeline_starts_still_stops_it() {
+    let _alone = SIGNALS.write().unwrap_or_else(|p| p.into_inner());
     let dir = TempDir::new("pipeline", "early-signal");
     let session = srecal::persist::Session::open(&dir.0.join("state.json"), 0.0).unwrap();
     signal_hook::low_level::raise(signal_hook::consts::SIGTERM).unwrap();

@@ -412,3 +412,58 @@ fn timeline_and_assembler_join_nmea_position_and_pashr_attitude() {
     };
     assert!((tl.gps_time(&late).unwrap() - (g0 - 0.05)).abs() < 1e-6);
 }
+
+/// Marks against a clock model that runs early by its messages' latency L (it learns
+/// from arrival times). Nearest-mark pairing then takes the previous frame's mark once L
+/// nears half the frame period: at 20 Hz with L = 30 ms every frame did, silently
+/// (reviewer's case). Now such pairing holds a verdict of ambiguity (TIME_SYNC in the
+/// pipeline) with the offset to configure, and with `[sync] mark_offset_ms` set to it
+/// every frame gets its own mark.
+#[test]
+fn marks_far_from_the_prediction_are_ambiguous_until_the_offset_is_set() {
+    // (fps, latency ms, offset configured ms): wrong frames expected?, ambiguous?
+    let cases = [
+        (10.0, 25.0, 0.0, false, false),
+        (20.0, 30.0, 0.0, true, true),
+        (30.0, 20.0, 0.0, true, true),
+        (20.0, 30.0, 30.0, false, false),
+        (30.0, 20.0, 18.0, false, false),
+    ];
+    for (fps, lat_ms, offset_ms, wrong_expected, ambiguous_expected) in cases {
+        let mut clock = ClockModel::new(ClockConfig::default());
+        let mut marks = Marks::new(0.03).with_offset(offset_ms * 1e-3);
+        let gps0 = 2400.0 * 604_800.0 + 300_000.0;
+        let host0: u64 = 1_000_000_000_000;
+        let gps_of = |h: u64| gps0 + (h - host0) as f64 * 1e-9;
+        for k in 0..500u64 {
+            let t_host = host0 + k * 10_000_000;
+            clock.update(t_host + (lat_ms * 1e6) as u64, gps_of(t_host));
+        }
+        let period = (1e9 / fps) as u64;
+        // the trigger ran before the first frame was delivered
+        for k in (1..=5u64).rev() {
+            marks.push(gps_of(host0 + 5_000_000_000 - k * period));
+        }
+        let mut wrong = 0;
+        for s in 0..40u32 {
+            let h = host0 + 5_000_000_000 + u64::from(s) * period;
+            marks.push(gps_of(h));
+            if let MarkMatch::Found(t) = marks.lookup(s, clock.to_gps(h)) {
+                wrong += usize::from((t - gps_of(h)).abs() > 1e-6);
+            }
+        }
+        let (median, ambiguous) = marks.ambiguous().expect("enough matches");
+        let what = format!(
+            "{fps} Hz, latency {lat_ms} ms, offset {offset_ms} ms: {wrong} wrong, median {:.1} ms",
+            1e3 * median
+        );
+        assert_eq!(
+            (wrong > 0, ambiguous),
+            (wrong_expected, ambiguous_expected),
+            "{what}"
+        );
+        if wrong_expected {
+            assert_eq!(wrong, 40, "{what}");
+        }
+    }
+}

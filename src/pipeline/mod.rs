@@ -80,6 +80,9 @@ pub struct Settings {
     pub mark_input: u8,
     /// Frame size, to allocate the pools at start (they grow to the first frame else).
     pub frame_size: (u32, u32),
+    /// Event marks' expected offset from the clock model's prediction, s
+    /// (`[sync] mark_offset_ms`).
+    pub mark_offset_s: f64,
 }
 
 impl Settings {
@@ -89,6 +92,7 @@ impl Settings {
         Settings {
             pair_tolerance_ns: (cfg.sync.pair_tolerance_ms * 1e6) as u64,
             max_gnss_gap_s: cfg.sync.max_gnss_gap_s,
+            mark_offset_s: cfg.sync.mark_offset_ms * 1e-3,
             frame_size: (cam.width, cam.height),
             camera_timeout: camera_timeout(cam.fps),
             ..Settings::default()
@@ -115,6 +119,7 @@ impl Default for Settings {
             expect_gnss: true,
             mark_input: 1,
             frame_size: (640, 480),
+            mark_offset_s: 0.0,
         }
     }
 }

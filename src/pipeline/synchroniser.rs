@@ -140,7 +140,7 @@ impl Sync {
         Sync {
             clock: ClockModel::new(ClockConfig::default()),
             // marks within 30 ms of the clock model's prediction (frames ≥ 20 Hz apart)
-            marks: Marks::new(0.03),
+            marks: Marks::new(0.03).with_offset(settings.mark_offset_s),
             timeline: Timeline::default(),
             assembler: Assembler::default(),
             nav,
@@ -349,7 +349,10 @@ impl Sync {
         let predicted = self.clock.to_gps(host_ns);
         if self.marks.active() {
             match self.marks.lookup(sequence, predicted) {
-                MarkMatch::Found(t) => return Some((t, TimeFrom::Mark)),
+                MarkMatch::Found(t) => {
+                    self.judge_marks();
+                    return Some((t, TimeFrom::Mark));
+                }
                 MarkMatch::Pending if patient => return None,
                 _ => {}
             }
@@ -359,6 +362,30 @@ impl Sync {
             None if patient && self.settings.expect_gnss => None,
             None => Some((host_ns as f64 * 1e-9, TimeFrom::Host)),
         }
+    }
+
+    /// TIME_SYNC held while the marks paired sit so far from the prediction that they
+    /// may be the neighbouring frames' (said when it starts and ends).
+    fn judge_marks(&mut self) {
+        let Some((median, ambiguous)) = self.marks.ambiguous() else {
+            return;
+        };
+        if ambiguous != self.shared.flags.is_held(Flag::TimeSync) {
+            let period = self.marks.period().unwrap_or(f64::NAN);
+            eprintln!(
+                "srecal: event marks: {:.1} ms from the clock model's prediction at a {:.1} ms \
+                 mark interval: {}",
+                1e3 * median,
+                1e3 * period,
+                if ambiguous {
+                    "a frame may have its neighbour's mark (TIME_SYNC): set [sync] mark_offset_ms \
+                     to the marks' offset (add this one to it)"
+                } else {
+                    "paired unambiguously again"
+                }
+            );
+        }
+        self.shared.flags.set(Flag::TimeSync, ambiguous);
     }
 
     fn send(&mut self, p: Pending, t: f64, time_from: TimeFrom, nav: Option<GpsIns>, missed: bool) {

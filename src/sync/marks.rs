@@ -45,7 +45,19 @@ pub struct Marks {
     /// line followed (a mis-dated mark, or the receiver's time stepping back, refused
     /// every later mark, for as long as it lasted).
     in_a_row: u32,
+    /// Added to every prediction: the marks' expected offset from the clock model (its
+    /// message latency, less the camera's stamp delay), `[sync] mark_offset_ms`.
+    offset_s: f64,
+    /// Mark minus (offset) prediction of the latest matches, for [`Marks::ambiguous`].
+    residuals: [f64; RESIDUALS],
+    matches: usize,
 }
+
+/// Matches whose residuals judge the pairing.
+const RESIDUALS: usize = 16;
+/// A median residual beyond this fraction of the mark period leaves the nearest mark
+/// in doubt: the frame's own and its neighbour's are nearly as far.
+const AMBIGUOUS: f64 = 0.3;
 
 const FOLLOW_AFTER: u32 = 5;
 
@@ -60,7 +72,43 @@ impl Marks {
             tolerance_s,
             counters: MarkCounters::default(),
             in_a_row: 0,
+            offset_s: 0.0,
+            residuals: [0.0; RESIDUALS],
+            matches: 0,
         }
+    }
+
+    /// With the marks expected `offset_s` after the clock model's prediction.
+    pub fn with_offset(mut self, offset_s: f64) -> Marks {
+        self.offset_s = offset_s;
+        self
+    }
+
+    /// The median interval between the latest marks (s), once there are a few.
+    pub fn period(&self) -> Option<f64> {
+        let mut d: heapless::Vec<f64, RING> = heapless::Vec::new();
+        let oldest = self.count.saturating_sub(RING as u64) as i64;
+        for n in oldest + 1..self.count as i64 {
+            if let (Some(a), Some(b)) = (self.get(n - 1), self.get(n)) {
+                let _ = d.push(b - a);
+            }
+        }
+        (d.len() >= 4).then(|| median(&mut d))
+    }
+
+    /// The median residual (mark − prediction, s) of the latest matches and whether it
+    /// is so large a share of the mark period that the nearest mark may be the
+    /// neighbour's: the marks are then possibly one frame off (the clock model's
+    /// prediction runs early by its message latency; at 20 Hz and 30 ms of it every
+    /// frame took the previous frame's mark, silently). None until there are enough.
+    pub fn ambiguous(&self) -> Option<(f64, bool)> {
+        let (period, n) = (self.period()?, self.matches.min(RESIDUALS));
+        if n < RESIDUALS / 2 {
+            return None;
+        }
+        let mut r: heapless::Vec<f64, RESIDUALS> = self.residuals[..n].iter().copied().collect();
+        let m = median(&mut r);
+        Some((m, m.abs() > AMBIGUOUS * period))
     }
 
     pub fn counters(&self) -> MarkCounters {
@@ -106,12 +154,19 @@ impl Marks {
     /// `predicted` (GPS s, if the model is valid). Ask once per frame until it is not
     /// `Pending`: the counters count the answers.
     pub fn lookup(&mut self, sequence: u32, predicted: Option<f64>) -> MarkMatch {
+        let predicted = predicted.map(|p| p + self.offset_s);
         let found = match self.locked(sequence, predicted) {
             Some(m) => m,
             None => self.search(sequence, predicted),
         };
         match found {
-            MarkMatch::Found(_) => self.counters.matched += 1,
+            MarkMatch::Found(t) => {
+                self.counters.matched += 1;
+                if let Some(p) = predicted {
+                    self.residuals[self.matches % RESIDUALS] = t - p;
+                    self.matches += 1;
+                }
+            }
             MarkMatch::Missing => self.counters.missing += 1,
             MarkMatch::Pending => {}
         }
@@ -126,11 +181,18 @@ impl Marks {
             return Some(self.pending_or_missing(predicted));
         }
         let t = self.get(n)?;
-        if predicted.is_some_and(|p| (t - p).abs() > self.tolerance_s) {
+        if predicted.is_some_and(|p| (t - p).abs() > self.tolerance()) {
             self.lock = None;
             return None;
         }
         Some(MarkMatch::Found(t))
+    }
+
+    /// The tolerance: the configured one, and under half the mark period (at 30 Hz a
+    /// 30 ms tolerance reached the neighbours' marks).
+    fn tolerance(&self) -> f64 {
+        self.period()
+            .map_or(self.tolerance_s, |p| self.tolerance_s.min(0.45 * p))
     }
 
     /// The mark nearest the prediction, within the tolerance: (re)locks.
@@ -147,7 +209,7 @@ impl Marks {
             .filter_map(|n| self.get(n).map(|t| (n, (t - p).abs())))
             .min_by(|a, b| a.1.total_cmp(&b.1));
         match best {
-            Some((n, d)) if d <= self.tolerance_s => {
+            Some((n, d)) if d <= self.tolerance() => {
                 self.lock = Some(n - sequence as i64);
                 self.counters.locks += 1;
                 MarkMatch::Found(self.ring[(n as u64 % RING as u64) as usize])
@@ -160,8 +222,18 @@ impl Marks {
     fn pending_or_missing(&self, predicted: Option<f64>) -> MarkMatch {
         let newest = self.count.checked_sub(1).and_then(|n| self.get(n as i64));
         match (predicted, newest) {
-            (Some(p), Some(t)) if t >= p + self.tolerance_s => MarkMatch::Missing,
+            (Some(p), Some(t)) if t >= p + self.tolerance() => MarkMatch::Missing,
             _ => MarkMatch::Pending,
         }
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_unstable_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
