@@ -597,13 +597,98 @@ pub fn state_path(p: &crate::config::Persistence) -> PathBuf {
 
 /// A run that saves its state: every `every` (zero: after each epoch) and at the end,
 /// and stops its loop at SIGINT/SIGTERM so that the caller saves and exits cleanly.
+/// The files are written by a thread of their own, the latest state winning: storage
+/// that hangs (a failing SD card, a stuck network mount) held the estimator, and with it
+/// every document, the stall flag and the shutdown.
 pub struct Session {
     path: PathBuf,
     every: Duration,
     last_save: Instant,
     stop: Arc<AtomicBool>,
-    pub saves: u64,
-    pub save_errors: u64,
+    writer: Arc<Writer>,
+}
+
+/// How long the end of a run waits for its last state to be written.
+const FINAL_WAIT: Duration = Duration::from_secs(5);
+
+/// The state waiting to be written and what became of the writes.
+#[derive(Default)]
+struct Writes {
+    pending: Option<Saved>,
+    busy: bool,
+    saves: u64,
+    errors: u64,
+    /// Whether the latest write succeeded.
+    last_ok: bool,
+}
+
+struct Writer {
+    path: PathBuf,
+    writes: std::sync::Mutex<Writes>,
+    changed: std::sync::Condvar,
+}
+
+impl Writer {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Writes> {
+        self.writes.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The writing thread: one state at a time, the newest pending one.
+    fn run(self: Arc<Self>) {
+        loop {
+            let state = {
+                let mut w = self.lock();
+                while w.pending.is_none() {
+                    w = self.changed.wait(w).unwrap_or_else(|p| p.into_inner());
+                }
+                w.busy = true;
+                w.pending.take()
+            };
+            let result = state.map(|s| save(&self.path, &s));
+            let mut w = self.lock();
+            w.busy = false;
+            match result {
+                Some(Ok(())) => (w.saves, w.last_ok) = (w.saves + 1, true),
+                Some(Err(e)) => {
+                    // the first failure, and every hundredth after it: a disk that stays
+                    // full is said again, not once a run
+                    if w.errors % 100 == 0 {
+                        eprintln!(
+                            "srecal: cannot save the state to {} ({e}); the last state saved stays in place ({} failures so far)",
+                            self.path.display(),
+                            w.errors + 1
+                        );
+                    }
+                    (w.errors, w.last_ok) = (w.errors + 1, false);
+                }
+                None => {}
+            }
+            self.changed.notify_all();
+        }
+    }
+
+    fn hand(&self, state: Saved) {
+        self.lock().pending = Some(state);
+        self.changed.notify_all();
+    }
+
+    /// Waits until nothing is pending or being written; false after `timeout`.
+    fn settle(&self, timeout: Duration) -> bool {
+        let end = Instant::now() + timeout;
+        let mut w = self.lock();
+        while w.pending.is_some() || w.busy {
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            w = self
+                .changed
+                .wait_timeout(w, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        true
+    }
 }
 
 impl Session {
@@ -623,14 +708,29 @@ impl Session {
                 .and_then(|_| signal_hook::flag::register(sig, Arc::clone(&stop)))
                 .map_err(|e| format!("cannot install the signal handler: {e}"))?;
         }
+        let writer = Arc::new(Writer {
+            path: path.to_path_buf(),
+            writes: Default::default(),
+            changed: Default::default(),
+        });
+        let w = Arc::clone(&writer);
+        std::thread::Builder::new()
+            .name("state writer".into())
+            .spawn(move || w.run())
+            .map_err(|e| format!("cannot start the state writer: {e}"))?;
         Ok(Session {
             path: path.to_path_buf(),
             every: Duration::from_secs_f64(every_s),
             last_save: Instant::now(),
             stop,
-            saves: 0,
-            save_errors: 0,
+            writer,
         })
+    }
+
+    /// States written, and writes that failed, so far.
+    pub fn saves(&self) -> (u64, u64) {
+        let w = self.writer.lock();
+        (w.saves, w.errors)
     }
 
     pub fn path(&self) -> &Path {
@@ -705,40 +805,59 @@ impl Session {
             return ControlFlow::Break(());
         }
         if self.last_save.elapsed() >= self.every {
-            self.save_now(doc, est, system);
+            self.hand(doc, est, system);
         }
         ControlFlow::Continue(())
     }
 
-    /// Save regardless of the interval (at the end of a run or after a signal). Errors
-    /// are logged and counted: persistence never stops the estimator.
-    pub fn save_now(
+    /// Hands the state to the writer now, regardless of the interval; false when it
+    /// cannot be captured (not finite: a diverged filter must not overwrite a good
+    /// state). Errors are logged and counted: persistence never stops the estimator.
+    fn hand(
         &mut self,
         doc: &Document,
         est: &Estimator<RadialCamera>,
         system: Option<&SystemEstimator>,
     ) -> bool {
         self.last_save = Instant::now();
-        let result =
-            capture(doc, est, system).and_then(|s| save(&self.path, &s).map_err(|e| e.to_string()));
-        match result {
-            Ok(()) => {
-                self.saves += 1;
+        match capture(doc, est, system) {
+            Ok(s) => {
+                self.writer.hand(s);
                 true
             }
             Err(e) => {
-                // the first failure, and every hundredth after it: a disk that stays full
-                // is said again, not once a run
-                if self.save_errors % 100 == 0 {
+                let mut w = self.writer.lock();
+                if w.errors % 100 == 0 {
                     eprintln!(
-                        "srecal: cannot save the state to {} ({e}); the last state saved stays in place ({} failures so far)",
-                        self.path.display(),
-                        self.save_errors + 1
+                        "srecal: the state is not saved ({e}); the last state saved stays in place ({} failures so far)",
+                        w.errors + 1
                     );
                 }
-                self.save_errors += 1;
+                (w.errors, w.last_ok) = (w.errors + 1, false);
                 false
             }
         }
+    }
+
+    /// Save regardless of the interval and wait for it to be written (at the end of a
+    /// run or after a signal; at most FINAL_WAIT). Whether it was.
+    pub fn save_now(
+        &mut self,
+        doc: &Document,
+        est: &Estimator<RadialCamera>,
+        system: Option<&SystemEstimator>,
+    ) -> bool {
+        if !self.hand(doc, est, system) {
+            return false;
+        }
+        if !self.writer.settle(FINAL_WAIT) {
+            eprintln!(
+                "srecal: the state was not written to {} within {} s: is its storage hung?",
+                self.path.display(),
+                FINAL_WAIT.as_secs()
+            );
+            return false;
+        }
+        self.writer.lock().last_ok
     }
 }

@@ -865,6 +865,17 @@ fn run_listed(
     calibrator: srecal::calibrator::Calibrator,
     features: Box<dyn srecal::pipeline::FeatureInput>,
 ) -> (Summary, Vec<Document>) {
+    run_listed_saving(left, right, time, calibrator, features, None)
+}
+
+fn run_listed_saving(
+    left: Listed,
+    right: Listed,
+    time: srecal::pipeline::TimeSource,
+    calibrator: srecal::calibrator::Calibrator,
+    features: Box<dyn srecal::pipeline::FeatureInput>,
+    persistence: Option<srecal::persist::Session>,
+) -> (Summary, Vec<Document>) {
     let (tx, rx) = crossbeam_channel::unbounded();
     let p = Pipeline::start(
         Inputs {
@@ -874,7 +885,7 @@ fn run_listed(
             features,
             calibrator,
             sink: Box::new(ChannelSink(tx)),
-            persistence: None,
+            persistence,
             nav_tap: None,
         },
         Settings {
@@ -999,4 +1010,41 @@ fn an_unusable_frame_is_skipped_not_an_outage() {
         Box::new(srecal::pipeline::NoFeatures),
     );
     assert_eq!(s.camera_timeouts, [1, 0], "{s}");
+}
+
+/// Storage that hangs (the state's temporary file a FIFO nobody reads: a failing SD
+/// card, a stuck network mount) holds neither the documents nor the end of the run: the
+/// state is written by its own thread, and the end waits for it a few seconds only
+/// (saved in the estimator's thread, no document came out and the run never ended;
+/// reviewer's case).
+#[test]
+fn a_hung_state_save_holds_neither_the_documents_nor_the_end() {
+    let dir = TempDir::new("pipeline", "hung-save");
+    let state = dir.0.join("state.json");
+    let fifo = std::ffi::CString::new(dir.0.join(".state.json.tmp").to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0);
+    let session = srecal::persist::Session::open(&state, 0.0).unwrap();
+    let t = |k: u32| 1_000_000_000 + u64::from(k) * 100_000_000;
+    let frames: Vec<_> = (0..40).map(|k| (k, t(k))).collect();
+    let started = Instant::now();
+    let (_, docs) = run_listed_saving(
+        listed("left", frames.clone()),
+        listed("right", frames),
+        srecal::pipeline::TimeSource::Recorded,
+        srecal::daemon::calibrator(&Config::default(), None),
+        Box::new(srecal::pipeline::NoFeatures),
+        Some(session),
+    );
+    assert_eq!(docs.len(), 40);
+    assert!(
+        started.elapsed() < Duration::from_secs(15),
+        "{:?}",
+        started.elapsed()
+    );
+    assert!(!state.exists(), "nothing could be written");
+    // release the writer blocked on the FIFO
+    let _ = std::fs::File::open(dir.0.join(".state.json.tmp")).map(|mut f| {
+        let mut sink = Vec::new();
+        std::io::Read::read_to_end(&mut f, &mut sink)
+    });
 }

@@ -65,13 +65,14 @@ pub(super) fn spawn(
                 eprintln!("srecal: state saved to {}", p.path().display());
             }
         }
-        if let Some(p) = persist.as_ref().filter(|p| p.save_errors > 0) {
-            eprintln!(
-                "srecal: {} of {} state saves to {} failed this run",
-                p.save_errors,
-                p.saves + p.save_errors,
-                p.path().display()
-            );
+        if let Some((p, (saves, errors))) = persist.as_ref().map(|p| (p, p.saves())) {
+            if errors > 0 {
+                eprintln!(
+                    "srecal: {errors} of {} state saves to {} failed this run",
+                    saves + errors,
+                    p.path().display()
+                );
+            }
         }
     })
 }
