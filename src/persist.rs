@@ -638,18 +638,20 @@ impl Writer {
         loop {
             let state = {
                 let mut w = self.lock();
-                while w.pending.is_none() {
+                loop {
+                    if let Some(s) = w.pending.take() {
+                        w.busy = true;
+                        break s;
+                    }
                     w = self.changed.wait(w).unwrap_or_else(|p| p.into_inner());
                 }
-                w.busy = true;
-                w.pending.take()
             };
-            let result = state.map(|s| save(&self.path, &s));
+            let result = save(&self.path, &state);
             let mut w = self.lock();
             w.busy = false;
             match result {
-                Some(Ok(())) => (w.saves, w.last_ok) = (w.saves + 1, true),
-                Some(Err(e)) => {
+                Ok(()) => (w.saves, w.last_ok) = (w.saves + 1, true),
+                Err(e) => {
                     // the first failure, and every hundredth after it: a disk that stays
                     // full is said again, not once a run
                     if w.errors % 100 == 0 {
@@ -661,7 +663,6 @@ impl Writer {
                     }
                     (w.errors, w.last_ok) = (w.errors + 1, false);
                 }
-                None => {}
             }
             self.changed.notify_all();
         }

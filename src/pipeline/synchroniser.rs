@@ -139,7 +139,7 @@ impl Sync {
         };
         Sync {
             clock: ClockModel::new(ClockConfig::default()),
-            // marks within 30 ms of the clock model's prediction (frames ≥ 20 Hz apart)
+            // marks within 30 ms of the clock model's prediction, and under half their interval
             marks: Marks::new(0.03).with_offset(settings.mark_offset_s),
             timeline: Timeline::default(),
             assembler: Assembler::default(),
