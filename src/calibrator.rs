@@ -242,13 +242,19 @@ impl Calibrator {
     /// re-calibrating after a drift stays so, with its flags and its open drift report,
     /// until it re-converges (and its tests warm up: it is still far from linear).
     pub fn resumed(mut self, last: &Document) -> Self {
-        let known = STEREO_GROUPS.iter().chain(&SYSTEM_GROUPS).map(|g| g.flag);
-        let known: heapless::Vec<&'static str, 4> = known.collect();
+        let known: Vec<&'static str> = STEREO_GROUPS
+            .iter()
+            .chain(&SYSTEM_GROUPS)
+            .map(|g| g.flag)
+            .collect();
         self.health = HealthMachine::resumed(&last.health, &known);
         if self.health.recalibrating() {
             self.drift_doc = last.drift.clone().filter(|d| d.after.is_none());
         } else {
             self.drift.skip_warmup();
+            if let Some(s2) = self.step2.as_mut() {
+                s2.drift.skip_warmup();
+            }
         }
         self
     }
@@ -261,7 +267,16 @@ impl Calibrator {
             return self;
         };
         match SystemEstimator::restore(cfg, snap) {
-            Ok(e) => self.with_system_estimator(e.in_new_frames()),
+            Ok(e) => {
+                let mut cal = self.with_system_estimator(e.in_new_frames());
+                if !cal.health.recalibrating() {
+                    // converged already, as in `resumed`
+                    if let Some(s2) = cal.step2.as_mut() {
+                        s2.drift.skip_warmup();
+                    }
+                }
+                cal
+            }
             Err(e) => {
                 eprintln!("srecal: saved step-2 state not usable ({e}); step 2 starts afresh");
                 self

@@ -559,6 +559,9 @@ struct Recorder {
     journal: Synced,
     images: usize,
     errors: Arc<Mutex<(usize, usize)>>,
+    /// The last epoch time written, and the epochs left out for a time not after it.
+    last_t: f64,
+    out_of_order: u64,
 }
 
 /// A journal file forced to the disk about once a second (and at its end).
@@ -586,6 +589,21 @@ impl Drop for Synced {
 
 impl FeatureInput for Recorder {
     fn rows(&mut self, e: &Epoch, _: &mut Vec<crate::dataset::Row>) {
+        // epochs.csv's times must increase (the reader refuses it otherwise: replay paces
+        // and pairs by them): an epoch dated at or before the last one (a GPS time step)
+        // is left out, and said
+        if !(e.t > self.last_t && (0.0..crate::dataset::MAX_TIME_S).contains(&e.t)) {
+            self.out_of_order += 1;
+            let n = self.out_of_order;
+            if n == 10u64.pow(n.ilog10()) {
+                eprintln!(
+                    "srecal: record: epoch {} at t {} s is not after the last one recorded ({} s): left out ({n} so far)",
+                    e.index, e.t, self.last_t
+                );
+            }
+            return;
+        }
+        self.last_t = e.t;
         let mut ok = true;
         for (side, f) in [(DsSide::Left, &e.left), (DsSide::Right, &e.right)] {
             if let Err(err) = write_image(&self.dir, side, e.index, &f.buf) {
@@ -712,6 +730,8 @@ pub fn record_from(
                 journal: Synced::new(epoch_journal),
                 images: 0,
                 errors: errors.clone(),
+                last_t: f64::NEG_INFINITY,
+                out_of_order: 0,
             }),
             calibrator: calibrator(cfg, None),
             sink: Box::new(NullSink),

@@ -626,7 +626,8 @@ fn read_gpsins(text: &str) -> Result<Vec<GpsIns>, DatasetError> {
     records(GPSINS, text, GPSINS_HEADER, GPSINS_MIN)?
         .iter()
         .map(|r| {
-            // what a GPS/INS solution can say (the serial decoders check the same)
+            // what a GPS/INS solution can say (an sd of 0, which the decoders pass on, is
+            // left to the track, which skips that record)
             let range = |i: usize| match i {
                 0 => (0.0, MAX_TIME_S, "a time in seconds"),
                 1 => (-90.0, 90.0, "a latitude"),
@@ -634,7 +635,7 @@ fn read_gpsins(text: &str) -> Result<Vec<GpsIns>, DatasetError> {
                 3 => (-1e4, 1e5, "a height (m)"),
                 4 | 6 => (-360.0, 360.0, "an angle (deg)"),
                 5 => (-90.0, 90.0, "a pitch (deg)"),
-                _ => (f64::MIN_POSITIVE, 1e6, "a standard deviation"),
+                _ => (0.0, 1e6, "a standard deviation"),
             };
             let v = (0..r.fields.len())
                 .map(|i| {

@@ -140,13 +140,14 @@ impl HealthMachine {
     /// The machine of a resumed run: the groups `last` (the saved document) was
     /// re-calibrating stay so until they re-converge (`known`: the drift flags).
     pub fn resumed(last: &HealthDoc, known: &[&'static str]) -> Self {
-        HealthMachine {
-            drifting: known
-                .iter()
-                .filter(|k| last.flags.iter().any(|f| f == *k))
-                .copied()
-                .collect(),
+        let mut m = HealthMachine::default();
+        for f in &last.flags {
+            match known.iter().find(|k| **k == f) {
+                Some(k) if !m.drifting.contains(k) => m.drifting.push(k),
+                _ => {}
+            }
         }
+        m
     }
 
     pub fn recalibrating(&self) -> bool {
@@ -254,6 +255,25 @@ mod tests {
         // the drift is remembered: not CALIBRATED before the re-opened group converged
         let d = m.step(doc(HealthState::Converging), QUIET);
         assert_eq!(d.state, HealthState::Recalibrating);
+    }
+
+    #[test]
+    fn a_resumed_machine_recalibrates_each_saved_group_once() {
+        let last = HealthDoc {
+            state: HealthState::Recalibrating,
+            flags: vec!["DRIFT_INTRINSICS".into(), "LOW_FEATURES".into()],
+        };
+        // both cameras' intrinsics groups share the flag
+        let known = ["DRIFT_INTRINSICS", "DRIFT_INTRINSICS", "DRIFT_STEREO"];
+        let mut m = HealthMachine::resumed(&last, &known);
+        let d = m.step(doc(HealthState::Converging), QUIET);
+        assert_eq!(
+            (d.state, d.flags),
+            (
+                HealthState::Recalibrating,
+                vec!["DRIFT_INTRINSICS".to_string()]
+            )
+        );
     }
 
     #[test]

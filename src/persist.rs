@@ -606,10 +606,19 @@ pub struct Session {
     last_save: Instant,
     stop: Arc<AtomicBool>,
     writer: Arc<Writer>,
+    final_wait: Duration,
 }
 
-/// How long the end of a run waits for its last state to be written.
-const FINAL_WAIT: Duration = Duration::from_secs(5);
+impl Drop for Session {
+    fn drop(&mut self) {
+        self.writer.lock().closed = true;
+        self.writer.changed.notify_all();
+    }
+}
+
+/// How long the end of a run waits for its last state to be written by default: well
+/// inside systemd's 90 s stop timeout, long beyond a slow card's fsync.
+const FINAL_WAIT: Duration = Duration::from_secs(60);
 
 /// The state waiting to be written and what became of the writes.
 #[derive(Default)]
@@ -620,6 +629,8 @@ struct Writes {
     errors: u64,
     /// Whether the latest write succeeded.
     last_ok: bool,
+    /// The session is gone: the thread ends once nothing is pending.
+    closed: bool,
 }
 
 struct Writer {
@@ -642,6 +653,9 @@ impl Writer {
                     if let Some(s) = w.pending.take() {
                         w.busy = true;
                         break s;
+                    }
+                    if w.closed {
+                        return;
                     }
                     w = self.changed.wait(w).unwrap_or_else(|p| p.into_inner());
                 }
@@ -725,7 +739,14 @@ impl Session {
             last_save: Instant::now(),
             stop,
             writer,
+            final_wait: FINAL_WAIT,
         })
+    }
+
+    /// How long [`save_now`](Self::save_now) waits for the write (default 60 s).
+    pub fn with_final_wait(mut self, wait: Duration) -> Session {
+        self.final_wait = wait;
+        self
     }
 
     /// States written, and writes that failed, so far.
@@ -841,7 +862,7 @@ impl Session {
     }
 
     /// Save regardless of the interval and wait for it to be written (at the end of a
-    /// run or after a signal; at most FINAL_WAIT). Whether it was.
+    /// run or after a signal; at most the final wait). Whether it was.
     pub fn save_now(
         &mut self,
         doc: &Document,
@@ -851,11 +872,11 @@ impl Session {
         if !self.hand(doc, est, system) {
             return false;
         }
-        if !self.writer.settle(FINAL_WAIT) {
+        if !self.writer.settle(self.final_wait) {
             eprintln!(
                 "srecal: the state was not written to {} within {} s: is its storage hung?",
                 self.path.display(),
-                FINAL_WAIT.as_secs()
+                self.final_wait.as_secs_f64()
             );
             return false;
         }

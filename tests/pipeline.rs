@@ -1000,7 +1000,7 @@ fn an_unusable_frame_is_skipped_not_an_outage() {
     assert!(docs.iter().all(|d| !flagged(d, "CAMERA_TIMEOUT")));
     assert_eq!((s.frames, docs.len()), ([37, 40], 37), "{s}");
     let mut left = listed("left", frames.clone());
-    left.corrupt = (10..16).collect();
+    left.corrupt = (10..15).collect();
     let cal = srecal::daemon::calibrator(&Config::default(), None);
     let (s, _) = run_listed(
         left,
@@ -1014,7 +1014,7 @@ fn an_unusable_frame_is_skipped_not_an_outage() {
 
 /// Storage that hangs (the state's temporary file a FIFO nobody reads: a failing SD
 /// card, a stuck network mount) holds neither the documents nor the end of the run: the
-/// state is written by its own thread, and the end waits for it a few seconds only
+/// state is written by its own thread, and the end waits for it a bounded time only
 /// (saved in the estimator's thread, no document came out and the run never ended;
 /// reviewer's case).
 #[test]
@@ -1023,7 +1023,9 @@ fn a_hung_state_save_holds_neither_the_documents_nor_the_end() {
     let state = dir.0.join("state.json");
     let fifo = std::ffi::CString::new(dir.0.join(".state.json.tmp").to_str().unwrap()).unwrap();
     assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0);
-    let session = srecal::persist::Session::open(&state, 0.0).unwrap();
+    let session = srecal::persist::Session::open(&state, 0.0)
+        .unwrap()
+        .with_final_wait(Duration::from_secs(2));
     let t = |k: u32| 1_000_000_000 + u64::from(k) * 100_000_000;
     let frames: Vec<_> = (0..40).map(|k| (k, t(k))).collect();
     let started = Instant::now();

@@ -267,18 +267,19 @@ fn kitti_malformed() {
     assert_eq!((e.file.clone(), e.line), (ts.clone(), Some(4)));
     fs::copy(src.join("oxts/timestamps.txt"), &ts).unwrap();
 
-    let backwards =
-        fs::read_to_string(&ts)
-            .unwrap()
-            .replacen("13:02:26.074347616", "13:02:25.074347616", 1);
-    fs::write(&ts, backwards).unwrap();
+    // frames must come in time order (OXTS records out of order are the track's to skip)
+    let img_ts = drive.join("image_00/timestamps.txt");
+    let text = fs::read_to_string(&img_ts).unwrap();
+    let first = text.lines().next().unwrap().to_string();
+    let second = text.lines().nth(1).unwrap().to_string();
+    fs::write(&img_ts, text.replacen(&second, &first, 1)).unwrap();
     let e = kitti::read(&drive).unwrap_err();
-    assert_eq!((e.file.clone(), e.line), (ts.clone(), Some(2)), "{e}");
+    assert_eq!((e.file.clone(), e.line), (img_ts.clone(), Some(2)), "{e}");
     assert!(
         e.to_string().contains("a time after the previous line's"),
         "{e}"
     );
-    fs::copy(src.join("oxts/timestamps.txt"), &ts).unwrap();
+    fs::copy(src.join("image_00/timestamps.txt"), &img_ts).unwrap();
 
     // what every reader requires of the geometry (a huge size sized frame buffers from it)
     let calib = drive.parent().unwrap().join("calib_cam_to_cam.txt");

@@ -23,9 +23,6 @@ pub(crate) struct Clock {
 
 /// Dated sentences in a row that move the date by more than a day.
 const REDATE_AFTER: u8 = 3;
-/// How close to midnight (s) a time must be for a wrap of the time of day to be a
-/// midnight roll-over, not a time jump within the day.
-const NEAR_MIDNIGHT: f64 = 3600.0;
 
 impl Clock {
     /// `t` of a sentence with time of day `sod` and, when it carries one, date `day`.
@@ -59,20 +56,17 @@ impl Clock {
         seen >= REDATE_AFTER
     }
 
-    /// A time-only sentence. The time of day wrapping from late to early is a midnight
-    /// roll-over; from early to late, a late sentence from the day before; any other
-    /// jump stays on the day (a jump in time, for the time line to judge).
+    /// A time-only sentence. A jump back by more than half a day is a midnight
+    /// roll-over (also after a long outage across midnight); a jump forward by as much
+    /// is a late sentence from the day before.
     fn stamp(&mut self, sod: f64) -> (f64, TimeRef) {
         let Some((today, last)) = self.day else {
             return (sod, TimeRef::UtcSod);
         };
-        let (late, early) = (|x: f64| x > DAY - NEAR_MIDNIGHT, |x: f64| x < NEAR_MIDNIGHT);
-        let day = if late(last) && early(sod) {
-            today + 1
-        } else if early(last) && late(sod) {
-            today - 1
-        } else {
-            today
+        let day = match sod - last {
+            d if d < -DAY / 2.0 => today + 1,
+            d if d > DAY / 2.0 => today - 1,
+            _ => today,
         };
         if day >= today {
             self.day = Some((day, sod));

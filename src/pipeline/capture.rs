@@ -98,7 +98,7 @@ fn run(
             }
             // one frame that cannot be used (a corrupt MJPEG frame, an unreadable image)
             // while the stream goes on: counted and skipped, not an outage
-            Err(CaptureError::Other(e)) if unusable_in_a_row < UNUSABLE_OUTAGE => {
+            Err(CaptureError::Other(e)) if unusable_in_a_row + 1 < UNUSABLE_OUTAGE => {
                 pool.put(buf);
                 unusable_in_a_row += 1;
                 let n = c.capture_errors[i].fetch_add(1, Ordering::Relaxed) + 1;

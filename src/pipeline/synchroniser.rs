@@ -354,7 +354,9 @@ impl Sync {
                     return Some((t, TimeFrom::Mark));
                 }
                 MarkMatch::Pending if patient => return None,
-                _ => {}
+                // no pairing now to be ambiguous about (the marks stopped, or this one
+                // was lost): released, judged again at the next match
+                _ => self.shared.flags.set(Flag::TimeSync, false),
             }
         }
         match predicted {

@@ -124,7 +124,13 @@ pub fn parse_timestamp(s: &str) -> Option<(String, f64)> {
 }
 
 /// Read a timestamps.txt; trailing empty lines are allowed, inner ones are errors.
-fn read_timestamps(path: &Path, date: &mut Option<String>) -> Result<Vec<f64>, ReplayError> {
+/// `increasing`: each time after the previous (frames: replay paces and pairs by them;
+/// OXTS records out of order are left to the GPS/INS track, which skips and counts them).
+fn read_timestamps(
+    path: &Path,
+    date: &mut Option<String>,
+    increasing: bool,
+) -> Result<Vec<f64>, ReplayError> {
     let text = read_text(path)?;
     let lines: Vec<&str> = text.trim_end().lines().collect();
     let mut out = Vec::with_capacity(lines.len());
@@ -149,7 +155,7 @@ fn read_timestamps(path: &Path, date: &mut Option<String>) -> Result<Vec<f64>, R
             }
             _ => {}
         }
-        if let Some(&last) = out.last().filter(|&&last| t <= last) {
+        if let Some(&last) = out.last().filter(|&&last| increasing && t <= last) {
             return Err(ReplayError::new(
                 path,
                 Some(i + 1),
@@ -255,9 +261,9 @@ pub fn read(drive_dir: &Path) -> Result<KittiDrive, ReplayError> {
     let calib = read_calib(&calib_path)?;
 
     let mut date = None;
-    let ts0 = read_timestamps(&img0.join("timestamps.txt"), &mut date)?;
-    let ts1 = read_timestamps(&img1.join("timestamps.txt"), &mut date)?;
-    let tso = read_timestamps(&oxts.join("timestamps.txt"), &mut date)?;
+    let ts0 = read_timestamps(&img0.join("timestamps.txt"), &mut date, true)?;
+    let ts1 = read_timestamps(&img1.join("timestamps.txt"), &mut date, true)?;
+    let tso = read_timestamps(&oxts.join("timestamps.txt"), &mut date, false)?;
     let date = date.unwrap_or_default();
     let n = ts0.len().max(ts1.len()).max(tso.len());
 
