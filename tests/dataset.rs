@@ -460,9 +460,9 @@ fn implausible_values_name_line_and_column() {
         ),
         (
             "gpsins.csv",
-            format!("{GPS_HEADER},sd_n_m,sd_e_m,sd_d_m,sd_roll_deg,sd_pitch_deg,sd_heading_deg\n0,52,13,40,0,0,0,0.02,0.02,0,0.1,0.1,0.1\n")
+            format!("{GPS_HEADER},sd_n_m,sd_e_m,sd_d_m,sd_roll_deg,sd_pitch_deg,sd_heading_deg\n0,52,13,40,0,0,0,0.02,0.02,-1,0.1,0.1,0.1\n")
                 .replacen("\n,", ",", 1),
-            "gpsins.csv line 2, column 10 (sd_d_m): expected a standard deviation in",
+            "gpsins.csv line 2, column 10 (sd_d_m): expected a standard deviation in [0, 1000000], found -1",
         ),
         (
             "tracks.csv",
