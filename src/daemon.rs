@@ -135,6 +135,29 @@ fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
     ))
 }
 
+/// What `srecal run` would refuse on this machine before it starts (its output and
+/// state folders), checked without creating or binding anything: `srecal check-config`
+/// reports it. Cameras and the serial port are not among it: `run` waits for them.
+pub fn refusals_here(cfg: &Config) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Err(e) = crate::output::Outputs::check(&cfg.outputs) {
+        out.push(e.to_string());
+    }
+    let dir = &cfg.persistence.state_dir;
+    // run creates it: what must exist is a directory at it or at its nearest ancestor
+    let existing = dir
+        .ancestors()
+        .find(|a| a.as_os_str().is_empty() || a.exists());
+    if let Some(a) = existing.filter(|a| !a.as_os_str().is_empty() && !a.is_dir()) {
+        out.push(format!(
+            "persistence.state_dir {}: {} is not a directory",
+            dir.display(),
+            a.display()
+        ));
+    }
+    out
+}
+
 /// `srecal run`: the cameras and the GPS/INS receiver of the configuration, until
 /// SIGINT/SIGTERM.
 pub fn run(cfg: &Config) -> Result<Summary> {

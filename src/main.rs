@@ -99,7 +99,7 @@ enum Command {
         #[arg(long, default_value_t = srecal::render::DEFAULT_NOISE_SIGMA, requires = "images")]
         image_noise: f64,
     },
-    /// Validate a configuration file (devices, rates, tolerances, priors, outputs, persistence) without running
+    /// Validate a configuration file (devices, rates, tolerances, priors, outputs, persistence) without running; warns of output and state folders `run` would refuse on this machine
     CheckConfig {
         /// TOML configuration, e.g. config/vehicle.toml
         file: PathBuf,
@@ -324,6 +324,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::CheckConfig { file } => {
             let cfg =
                 srecal::config::load(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            for r in srecal::daemon::refusals_here(&cfg) {
+                eprintln!("warning: on this machine `srecal run` would refuse it: {r}");
+            }
             emit(&format!("{}: valid\n{}", file.display(), cfg.summary()))
         }
         Command::Run { config } => {

@@ -154,13 +154,24 @@ pub struct Outputs {
 }
 
 impl Outputs {
-    pub fn open(cfg: &crate::config::Outputs) -> Result<Outputs, OutputError> {
-        if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
-            return Err(err(
-                "outputs.rate_hz",
-                format!("must be a finite rate > 0 (Hz), found {}", cfg.rate_hz),
-            ));
+    /// What [`open`](Self::open) would refuse on this machine, without opening,
+    /// creating or binding anything (`srecal check-config`).
+    pub fn check(cfg: &crate::config::Outputs) -> Result<(), OutputError> {
+        check_rate(cfg.rate_hz)?;
+        if let Some(p) = &cfg.file {
+            check_dir("outputs.file", p)?;
         }
+        if let Some(u) = &cfg.udp {
+            udp_addresses(u, cfg.allow_remote)?;
+        }
+        if let Some(p) = &cfg.unix {
+            UnixServer::check(p)?;
+        }
+        Ok(())
+    }
+
+    pub fn open(cfg: &crate::config::Outputs) -> Result<Outputs, OutputError> {
+        check_rate(cfg.rate_hz)?;
         let mut sinks = Vec::new();
         if cfg.stdout {
             sinks.push(Sink::Stdout(StdoutWriter::start()));
@@ -368,19 +379,34 @@ fn write_sink(sink: &mut Sink, line: &[u8], stats: &mut OutputStats) -> std::io:
     }
 }
 
+/// The directory a file or socket of `key` goes in must exist.
+fn check_dir(key: &'static str, p: &Path) -> Result<(), OutputError> {
+    match p.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(dir) if !dir.is_dir() => Err(err(
+            key,
+            format!(
+                "the directory {} does not exist (srecal does not create it)",
+                dir.display()
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
+fn check_rate(rate_hz: f64) -> Result<(), OutputError> {
+    if rate_hz.is_finite() && rate_hz > 0.0 {
+        Ok(())
+    } else {
+        Err(err(
+            "outputs.rate_hz",
+            format!("must be a finite rate > 0 (Hz), found {rate_hz}"),
+        ))
+    }
+}
+
 fn open_file(p: &Path) -> Result<std::fs::File, OutputError> {
     const KEY: &str = "outputs.file";
-    if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.is_dir() {
-            return Err(err(
-                KEY,
-                format!(
-                    "the directory {} does not exist (srecal does not create it)",
-                    dir.display()
-                ),
-            ));
-        }
-    }
+    check_dir(KEY, p)?;
     std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -394,6 +420,20 @@ fn open_file(p: &Path) -> Result<std::fs::File, OutputError> {
 }
 
 fn open_udp(dest: &str, allow_remote: bool) -> Result<UdpSocket, OutputError> {
+    const KEY: &str = "outputs.udp";
+    // the first address this host can send to (e.g. ::1 fails where IPv6 is off)
+    let mut last = None;
+    for addr in udp_addresses(dest, allow_remote)? {
+        match connect_udp(addr) {
+            Ok(s) => return Ok(s),
+            Err(e) => last = Some(format!("cannot open a socket to {addr}: {e}")),
+        }
+    }
+    Err(err(KEY, last.unwrap_or_default()))
+}
+
+/// `dest` resolved, every address loopback unless `allow_remote`.
+fn udp_addresses(dest: &str, allow_remote: bool) -> Result<Vec<SocketAddr>, OutputError> {
     const KEY: &str = "outputs.udp";
     let addrs: Vec<SocketAddr> = dest
         .to_socket_addrs()
@@ -412,15 +452,7 @@ fn open_udp(dest: &str, allow_remote: bool) -> Result<UdpSocket, OutputError> {
             ));
         }
     }
-    // the first address this host can send to (e.g. ::1 fails where IPv6 is off)
-    let mut last = None;
-    for addr in addrs {
-        match connect_udp(addr) {
-            Ok(s) => return Ok(s),
-            Err(e) => last = Some(format!("cannot open a socket to {addr}: {e}")),
-        }
-    }
-    Err(err(KEY, last.unwrap_or_default()))
+    Ok(addrs)
 }
 
 fn connect_udp(addr: SocketAddr) -> std::io::Result<UdpSocket> {
@@ -437,18 +469,27 @@ fn connect_udp(addr: SocketAddr) -> std::io::Result<UdpSocket> {
 }
 
 impl UnixServer {
+    const KEY: &str = "outputs.unix";
+
+    /// What [`bind`](Self::bind) refuses before it touches anything.
+    fn check(path: &Path) -> Result<(), OutputError> {
+        check_dir(Self::KEY, path)?;
+        match std::fs::symlink_metadata(path) {
+            Ok(meta) if !meta.file_type().is_socket() => Err(err(
+                Self::KEY,
+                format!(
+                    "{} exists and is not a socket; refusing to replace it",
+                    path.display()
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+
     fn bind(path: &Path) -> Result<UnixServer, OutputError> {
-        const KEY: &str = "outputs.unix";
-        if let Ok(meta) = std::fs::symlink_metadata(path) {
-            if !meta.file_type().is_socket() {
-                return Err(err(
-                    KEY,
-                    format!(
-                        "{} exists and is not a socket; refusing to replace it",
-                        path.display()
-                    ),
-                ));
-            }
+        const KEY: &str = UnixServer::KEY;
+        Self::check(path)?;
+        if std::fs::symlink_metadata(path).is_ok() {
             if UnixStream::connect(path).is_ok() {
                 return Err(err(
                     KEY,

@@ -215,6 +215,37 @@ fn check_config_accepts_the_shipped_files_and_names_a_bad_key() {
     let _ = std::fs::remove_file(&bad);
 }
 
+/// A valid file whose output folder is missing here is valid, with a warning that
+/// names the key `run` would refuse.
+#[test]
+fn check_config_warns_of_folders_run_would_refuse() {
+    let cfg = tmp("missing-out.toml");
+    let plain = tmp("plain-file");
+    std::fs::write(&plain, "").unwrap();
+    std::fs::write(
+        &cfg,
+        format!(
+            "[outputs]\nfile = \"/nonexistent-srecal/calibration.jsonl\"\n\
+             [persistence]\nstate_dir = \"{}/state\"\n",
+            plain.display()
+        ),
+    )
+    .unwrap();
+    let o = srecal().arg("check-config").arg(&cfg).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(
+        e.contains("outputs.file") && e.contains("/nonexistent-srecal does not exist"),
+        "{e}"
+    );
+    assert!(
+        e.contains("persistence.state_dir") && e.contains("is not a directory"),
+        "{e}"
+    );
+    let _ = std::fs::remove_file(&cfg);
+    let _ = std::fs::remove_file(&plain);
+}
+
 #[test]
 fn gnss_decode_reads_stdin() {
     let mut child = srecal()

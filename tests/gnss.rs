@@ -575,6 +575,29 @@ fn nmea_talkers_heights_and_dates() {
     assert_eq!(records[4].t, Some(jan1 + 2.0));
 }
 
+/// A ZDA with a date that does not exist is refused, not rolled into March (and a
+/// day a leap year has is taken).
+#[test]
+fn nmea_zda_with_an_impossible_date_is_refused() {
+    for date in [
+        "31,02,2024",
+        "29,02,2025",
+        "31,04,2024",
+        "00,01,2024",
+        "01,13,2024",
+    ] {
+        assert!(
+            one(&nmea(&format!("GPZDA,123500.00,{date},00,00"))).is_err(),
+            "{date}"
+        );
+    }
+    let feb29 = 1_709_164_800.0; // 2024-02-29T00:00:00Z
+    let r = one(&nmea("GPZDA,000001.00,29,02,2024,00,00")).unwrap();
+    assert_eq!(r.t, Some(feb29 + 1.0));
+    let r = one(&nmea("GPZDA,000001.00,29,02,2000,00,00")).unwrap();
+    assert_eq!(r.t, Some(951_782_400.0 + 1.0), "2000 is a leap year");
+}
+
 /// One RMC with a far-off date (a valid one, good checksum) does not re-date the
 /// clock; three in a row do (reviewer's input: an RMC dated 2069 re-dated everything).
 #[test]

@@ -380,6 +380,61 @@ fn euroc_malformed() {
     fs::remove_dir_all(&root).unwrap();
 }
 
+/// Text files saved with a UTF-8 byte-order mark read as without one.
+#[test]
+fn byte_order_marks_are_dropped() {
+    let Some(d) = data_dir() else { return };
+    let with_bom = |dir: &Path| {
+        for e in walk(dir) {
+            if e.extension()
+                .is_some_and(|x| x == "txt" || x == "csv" || x == "yaml")
+            {
+                let t = fs::read_to_string(&e).unwrap();
+                fs::write(&e, format!("\u{feff}{t}")).unwrap();
+            }
+        }
+    };
+    let root = tmp("bom");
+    let drive = root.join("2011_09_26/2011_09_26_drive_0001_sync");
+    copy_tree(&kitti_drive(&d), &drive, false);
+    for f in [
+        "calib_cam_to_cam.txt",
+        "calib_imu_to_velo.txt",
+        "calib_velo_to_cam.txt",
+    ] {
+        let from = kitti_drive(&d).parent().unwrap().join(f);
+        if from.exists() {
+            fs::copy(from, drive.parent().unwrap().join(f)).unwrap();
+        }
+    }
+    let plain = kitti::read(&drive).unwrap_or_else(|e| panic!("{e}"));
+    with_bom(&root);
+    let k = kitti::read(&drive).unwrap_or_else(|e| panic!("with BOMs: {e}"));
+    assert_eq!(k.frames.len(), plain.frames.len());
+    assert_eq!(k.frames[0].t, plain.frames[0].t);
+
+    let mav0 = root.join("mav0");
+    copy_tree(&d.join("euroc-micro/mav0"), &mav0, false);
+    with_bom(&mav0);
+    let e = euroc::read(&mav0).unwrap_or_else(|e| panic!("with BOMs: {e}"));
+    assert_eq!((e.frames.len(), e.missing_images), (40, 0));
+    assert_eq!(e.cam0.intrinsics, [458.654, 457.296, 367.215, 248.375]);
+    fs::remove_dir_all(&root).unwrap();
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
 fn text_replace(p: &Path, a: &str, b: &str) -> String {
     fs::read_to_string(p).unwrap().replacen(a, b, 1)
 }

@@ -255,7 +255,7 @@ fn step(
     est.process(epoch, rows)
 }
 
-/// `cargo bench --bench epoch -- profile full|paper POINTS`: ten runs over one seed-1
+/// `cargo bench --bench epoch -- profile full|paper POINTS [RUNS]`: ten runs (or RUNS) over one seed-1
 /// dataset and nothing else, for `perf record -e cpu-clock --call-graph dwarf` (the
 /// estimator's samples dominate) or `valgrind --tool=callgrind
 /// --toggle-collect='epoch::step'`; prints the epochs processed.
@@ -270,14 +270,15 @@ fn profile(args: &[String]) {
         points_per_epoch: points,
         ..SimOptions::paper(1)
     });
+    let runs: usize = args.get(2).and_then(|r| r.parse().ok()).unwrap_or(10);
     // ten runs of the one dataset, so that the samples are the estimator's
-    for _ in 0..10 {
+    for _ in 0..runs {
         let mut est = Estimator::new(nominal_calibration(&ds), step1_config(&ds, mode));
         for e in &ds.epochs {
             black_box(step(&mut est, e.index, ds.rows_of(e.index)));
         }
     }
-    println!("{mode:?} {points}: 10 × {} epochs", ds.epochs.len());
+    println!("{mode:?} {points}: {runs} × {} epochs", ds.epochs.len());
 }
 
 fn main() {

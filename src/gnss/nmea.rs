@@ -76,8 +76,17 @@ impl Clock {
 }
 
 /// Days since 1970-01-01 of a proleptic Gregorian date (H. Hinnant's days_from_civil).
+/// `None` for a date that does not exist (31 February, 29 February 2025).
 fn days_from_civil(y: i64, m: u8, d: u8) -> Option<i64> {
-    if !(1..=12).contains(&m) || !(1..=31).contains(&d) {
+    let leap = y % 4 == 0 && (y % 100 != 0 || y % 400 == 0);
+    let days_in_month = match m {
+        2 if leap => 29,
+        2 => 28,
+        4 | 6 | 9 | 11 => 30,
+        1..=12 => 31,
+        _ => return None,
+    };
+    if !(1..=days_in_month).contains(&d) {
         return None;
     }
     let y = if m <= 2 { y - 1 } else { y };
@@ -263,7 +272,9 @@ fn record(parsed: ParseResult, clock: &mut Clock) -> Result<Record, Reject> {
             r = Record::new("ZDA");
             let day = match (z.year, z.month, z.day) {
                 // A wrong date would date every later sentence: only plausible years.
-                (Some(y @ 1980..=2099), Some(m), Some(d)) => days_from_civil(i64::from(y), m, d),
+                (Some(y @ 1980..=2099), Some(m), Some(d)) => {
+                    Some(days_from_civil(i64::from(y), m, d).ok_or(Reject::Invalid)?)
+                }
                 (Some(_), Some(_), Some(_)) => return Err(Reject::Invalid),
                 _ => None,
             };

@@ -54,10 +54,16 @@ impl fmt::Display for ReplayError {
 
 impl std::error::Error for ReplayError {}
 
-/// Read a whole text file; a missing or unreadable file is a `ReplayError`.
+/// Read a whole text file; a missing or unreadable file is a `ReplayError`. A UTF-8
+/// byte-order mark (files saved by Windows editors) is dropped: it would make the first
+/// line's first field unparseable.
 pub(crate) fn read_text(path: &Path) -> Result<String, ReplayError> {
-    std::fs::read_to_string(path)
-        .map_err(|e| ReplayError::new(path, None, format!("a readable text file ({e})")))
+    let mut text = std::fs::read_to_string(path)
+        .map_err(|e| ReplayError::new(path, None, format!("a readable text file ({e})")))?;
+    if text.starts_with('\u{feff}') {
+        text.drain(..'\u{feff}'.len_utf8());
+    }
+    Ok(text)
 }
 
 /// Require a directory.
