@@ -12,7 +12,7 @@ use srecal::capture::synthetic::{
     self, Pacing, PairOptions, SyntheticConfig, SyntheticControl, monotonic_ns,
 };
 use srecal::config::Config;
-use srecal::dataset::Dataset;
+use srecal::dataset::{Dataset, GpsIns};
 use srecal::document::Document;
 use srecal::gnss::novatel_crc32;
 use srecal::pipeline::{ChannelSink, DatasetRows, GnssInput, Inputs, Pipeline, Settings, Summary};
@@ -240,6 +240,11 @@ fn sim_rows() -> Dataset {
 
 impl Run {
     fn start(name: &str) -> Run {
+        Run::start_tapped(name, None)
+    }
+
+    /// With the GPS/INS solutions also sent to `nav_tap` (as `srecal record` does).
+    fn start_tapped(name: &str, nav_tap: Option<crossbeam_channel::Sender<GpsIns>>) -> Run {
         let dir = TempDir::new("pipeline", name);
         let clocks = Clocks {
             host0_ns: monotonic_ns(),
@@ -272,7 +277,7 @@ impl Run {
                 calibrator: srecal::daemon::calibrator(&cfg, None),
                 sink: Box::new(ChannelSink(tx)),
                 persistence: None,
-                nav_tap: None,
+                nav_tap,
             },
             settings,
         );
@@ -346,9 +351,15 @@ fn flagged(d: &Document, flag: &str) -> bool {
 
 #[test]
 fn documents_come_out_of_the_pipeline_with_exposures_on_the_mark_times() {
-    let run = Run::start("e2e");
+    // a recorder's tap that takes one solution and is never read: the rest are counted
+    let (tap, tapped) = crossbeam_channel::bounded::<GpsIns>(1);
+    let run = Run::start_tapped("e2e", Some(tap));
     thread::sleep(Duration::from_millis(2500));
     let (s, docs) = run.stop();
+    assert_eq!(tapped.len(), 1);
+    assert_eq!(s.solutions_not_recorded, s.solutions - 1, "{s}");
+    assert!(s.to_string().contains("not recorded"), "{s}");
+    assert_eq!(s.unplaced_records, 0, "every record dated (ZDA first)");
     eprintln!("{s}");
     let epochs: Vec<&Document> = docs
         .iter()

@@ -6,7 +6,7 @@ use super::{Flag, GnssInput, Shared};
 use crate::capture::synthetic::monotonic_ns;
 use crate::dataset::GpsIns;
 use crate::gnss::Record;
-use crate::sensors::{GnssEvent, ReaderSummary, spawn_reader};
+use crate::sensors::{GnssEvent, ReaderSummary};
 use crossbeam_channel::{Receiver, TrySendError};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -41,7 +41,12 @@ pub(super) fn spawn(
         ),
         GnssInput::Serial(cfg) => {
             let (reader_tx, reader_rx) = std::sync::mpsc::sync_channel(256);
-            let reader = spawn_reader(cfg, reader_tx, shared.stop.clone());
+            // a stage like the others: were its decoders to panic, the run stops (and is
+            // restarted) rather than go on without GPS/INS and without a flag saying so
+            let stop = shared.stop.clone();
+            let reader = super::spawn_stage("gnss-serial", shared.clone(), move || {
+                crate::sensors::read(&cfg, reader_tx, &stop)
+            });
             let shared = shared.clone();
             threads.push(super::spawn_stage(
                 "gnss-stamp",

@@ -203,6 +203,8 @@ pub struct Counters {
     pub gnss_dropped: AtomicU64,
     pub gnss_timeouts: AtomicU64,
     pub solutions: AtomicU64,
+    /// Solutions the recorder's tap could not take (its writer lagged).
+    pub solutions_not_recorded: AtomicU64,
     pub unplaced_records: AtomicU64,
     pub pairs: AtomicU64,
     pub unpaired: AtomicU64,
@@ -265,7 +267,11 @@ pub struct Summary {
     pub camera_timeouts: [u64; 2],
     pub gnss_records: u64,
     pub gnss_timeouts: u64,
+    /// Records that could not be placed on the GPS time line (NMEA times before any date).
+    pub unplaced_records: u64,
     pub solutions: u64,
+    /// `srecal record`: solutions left out of gpsins.csv because its writer lagged.
+    pub solutions_not_recorded: u64,
     pub pairs: u64,
     pub unpaired: u64,
     pub time_steps: u64,
@@ -318,8 +324,9 @@ impl std::fmt::Display for Summary {
         )?;
         writeln!(
             f,
-            "GPS/INS records {}, solutions {}, silences {}; clock: accepted {}, late {}, jumps {}; camera time steps {}; marks {} (matched {}, missing {})",
+            "GPS/INS records {} (undated {}), solutions {}, silences {}; clock: accepted {}, late {}, jumps {}; camera time steps {}; marks {} (matched {}, missing {})",
             self.gnss_records,
+            self.unplaced_records,
             self.solutions,
             self.gnss_timeouts,
             self.clock.accepted,
@@ -339,6 +346,13 @@ impl std::fmt::Display for Summary {
                     s.not_configured
                 )?;
             }
+        }
+        if self.solutions_not_recorded > 0 {
+            writeln!(
+                f,
+                "record: {} GPS/INS solutions not recorded (the gpsins.csv writer lagged: slow storage?)",
+                self.solutions_not_recorded
+            )?;
         }
         write!(
             f,
@@ -499,7 +513,9 @@ impl Pipeline {
             camera_timeouts: [g(&c.camera_timeouts[0]), g(&c.camera_timeouts[1])],
             gnss_records: g(&c.gnss_records),
             gnss_timeouts: g(&c.gnss_timeouts),
+            unplaced_records: g(&c.unplaced_records),
             solutions: g(&c.solutions),
+            solutions_not_recorded: g(&c.solutions_not_recorded),
             pairs: g(&c.pairs),
             unpaired: g(&c.unpaired),
             time_steps: g(&c.time_steps),

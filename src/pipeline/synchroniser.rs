@@ -13,6 +13,7 @@ use super::{Epoch, Flag, FrameMsg, Settings, Shared, TimeFrom, TimeSource};
 use crate::capture::FrameBuf;
 use crate::capture::synthetic::monotonic_ns;
 use crate::dataset::GpsIns;
+use crate::gnss::TimeRef;
 use crate::sync::{
     Assembler, ClockConfig, ClockCounters, ClockModel, MarkCounters, MarkMatch, Marks, NavGap,
     NavWindow, Pairer, Side, StampCheck, Timeline, Update,
@@ -262,10 +263,19 @@ impl Sync {
     fn record(&mut self, s: &Stamped) {
         let r = &s.record;
         let Some(gps) = self.timeline.gps_time(r) else {
-            self.shared
+            let n = self
+                .shared
                 .counters
                 .unplaced_records
                 .fetch_add(1, Ordering::Relaxed);
+            if n == 0 && r.time_ref == Some(TimeRef::UtcSod) {
+                eprintln!(
+                    "srecal: GPS/INS {} records carry a time of day but no date, and no dated \
+                     record came before: they wait for one (TIME_SYNC, step 2 paused); if this \
+                     lasts, enable ZDA or RMC output on the receiver",
+                    r.source
+                );
+            }
             return;
         };
         if r.mark == Some(self.settings.mark_input) && r.source.ends_with("TIMEA") {
@@ -289,7 +299,12 @@ impl Sync {
                 w.push(g);
             }
             if let Some(tap) = &self.nav_tap {
-                let _ = tap.try_send(g);
+                if let Err(crossbeam_channel::TrySendError::Full(_)) = tap.try_send(g) {
+                    self.shared
+                        .counters
+                        .solutions_not_recorded
+                        .fetch_add(1, Ordering::Relaxed);
+                }
             }
         }
     }

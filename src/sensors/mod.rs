@@ -2,4 +2,4 @@
 
 pub mod serial;
 
-pub use serial::{GnssEvent, ReaderSummary, SerialConfig, spawn_reader};
+pub use serial::{GnssEvent, ReaderSummary, SerialConfig, read};

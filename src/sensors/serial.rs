@@ -16,10 +16,9 @@ use crate::gnss::{Decoder, Protocol, Record, Summary};
 use std::collections::VecDeque;
 use std::io::{self, Read};
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{SyncSender, TrySendError};
-use std::thread::{self, JoinHandle};
+use std::thread;
 use std::time::{Duration, Instant};
 
 pub use serialport::{DataBits, FlowControl, Parity, StopBits};
@@ -100,19 +99,6 @@ pub struct ReaderSummary {
 
 /// Most status events kept while the consumer lags; older ones are dropped (counted).
 const MAX_PENDING: usize = 32;
-
-/// Starts the reader thread. It runs until `stop` is set (checked at least every
-/// `read_timeout` / 50 ms) or the receiver is dropped, and returns the counters.
-pub fn spawn_reader(
-    cfg: SerialConfig,
-    out: SyncSender<GnssEvent>,
-    stop: Arc<AtomicBool>,
-) -> JoinHandle<ReaderSummary> {
-    thread::Builder::new()
-        .name("gnss-serial".into())
-        .spawn(move || run(&cfg, out, &stop))
-        .expect("cannot spawn the GNSS serial reader thread")
-}
 
 struct Sink {
     out: SyncSender<GnssEvent>,
@@ -195,7 +181,10 @@ impl Watch {
     }
 }
 
-fn run(cfg: &SerialConfig, out: SyncSender<GnssEvent>, stop: &AtomicBool) -> ReaderSummary {
+/// The reader, on the caller's thread (the pipeline runs it as a stage of its own): it
+/// runs until `stop` is set (checked at least every `read_timeout` / 50 ms) or the
+/// receiver is dropped, and returns the counters.
+pub fn read(cfg: &SerialConfig, out: SyncSender<GnssEvent>, stop: &AtomicBool) -> ReaderSummary {
     let mut sink = Sink {
         out,
         pending: VecDeque::new(),
