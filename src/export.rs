@@ -43,9 +43,15 @@
 //! baseline s_c·b (the lever arm is metric, so the imu–camera chain needs it); without
 //! `system` the datum baseline is written as is. [`Exported::notes`] says which.
 //!
-//! ROS: one `camera_info` per camera; NO rectification is computed, so
-//! `rectification_matrix` = I and `projection_matrix` = K [I | 0] for BOTH cameras (the
-//! right one has no −f·B term); use the OpenCV or Kalibr export for the extrinsics.
+//! ROS: one `camera_info` per camera, rectified for `stereo_image_proc`: R_i
+//! (`rectification_matrix`, x_rect = R_i x_cam) are Bouguet's, as OpenCV's `stereoRectify`
+//! computes them (each camera turned by half the stereo rotation, then both about the
+//! same axis until their x axes lie along the baseline); P_i (`projection_matrix`) share
+//! f' = the smaller focal length and a principal point where the two image centres'
+//! rays land on average (zero disparity at infinity), and the right one carries
+//! Tx = −f'·B, B the baseline's length. So a rectified point has the same row in both
+//! images and disparity f'·B / depth. A vertical rig (baseline mostly along y) is
+//! rectified along y, as OpenCV does.
 //!
 //! Numbers are written with the shortest digits that read back to the same f64, always
 //! with a '.' and, in exponent form, a signed exponent (`5.0e-7`), so YAML 1.1 readers
@@ -271,13 +277,6 @@ pub fn export(
                 .to_string(),
         );
     }
-    if format == Format::Ros {
-        notes.push(
-            "ROS camera_info: no rectification computed (R = I, P = K [I|0] for both cameras); \
-             take the stereo extrinsics from the OpenCV or Kalibr export"
-                .to_string(),
-        );
-    }
 
     let header = Header {
         doc,
@@ -292,16 +291,19 @@ pub fn export(
             "stereo_opencv.yaml".to_string(),
             opencv_file(&header, &geo, &distortion),
         )],
-        Format::Ros => vec![
-            (
-                "left.yaml".to_string(),
-                ros_file(&header, "left", &doc.left, &distortion[0], &geo),
-            ),
-            (
-                "right.yaml".to_string(),
-                ros_file(&header, "right", &doc.right, &distortion[1], &geo),
-            ),
-        ],
+        Format::Ros => {
+            let rect = Rectification::new(doc, &geo, width, height);
+            vec![
+                (
+                    "left.yaml".to_string(),
+                    ros_file(&header, 0, &doc.left, &distortion[0], &geo, &rect),
+                ),
+                (
+                    "right.yaml".to_string(),
+                    ros_file(&header, 1, &doc.right, &distortion[1], &geo, &rect),
+                ),
+            ]
+        }
     };
     Ok(Exported {
         format,
@@ -851,17 +853,84 @@ fn ros_matrix(s: &mut String, key: &str, rows: usize, cols: usize, data: &[f64])
     let _ = writeln!(s, "  data: {}", flow(data));
 }
 
-fn ros_file(h: &Header, name: &str, c: &CameraDoc, d: &[f64; 5], geo: &Geometry) -> String {
+/// The stereo rectification of the ROS export (see the module's notes).
+struct Rectification {
+    /// x_rect = r[i] · x_cam, [left, right].
+    r: [Matrix3<f64>; 2],
+    f: f64,
+    c: Vector2<f64>,
+    /// The right camera's centre in the rectified left frame: (−B, 0, 0), or (0, −B, 0)
+    /// for a vertical rig.
+    t: Vector3<f64>,
+}
+
+impl Rectification {
+    fn new(doc: &Document, geo: &Geometry, width: u32, height: u32) -> Rectification {
+        // OpenCV's stereoRectify: x_R = R x_L + T, each camera turned half way
+        let half = crate::so3::exp(&(crate::so3::log(&geo.r) * -0.5));
+        let t = half * geo.t();
+        let axis = if t.x.abs() > t.y.abs() { 0 } else { 1 };
+        let mut u = Vector3::zeros();
+        u[axis] = if t[axis] > 0.0 { 1.0 } else { -1.0 };
+        let w = t.cross(&u);
+        let turn = if w.norm() > 0.0 {
+            crate::so3::exp(&(w * ((t[axis].abs() / t.norm()).acos() / w.norm())))
+        } else {
+            Matrix3::identity()
+        };
+        let r = [turn * half.transpose(), turn * half];
+        let cams = [&doc.left, &doc.right];
+        let f = doc.left.f.min(doc.right.f);
+        // where each camera's image centre looks, in rectified pixels about c = 0
+        let centre = Vector3::new(
+            (f64::from(width) - 1.0) / 2.0,
+            (f64::from(height) - 1.0) / 2.0,
+            1.0,
+        );
+        let mut c = Vector2::zeros();
+        for (ri, cam) in r.iter().zip(cams) {
+            let ray = ri * Vector3::new(centre.x - cam.cx, centre.y - cam.cy, cam.f);
+            c += (centre.xy() - ray.xy() * (f / ray.z)) / 2.0;
+        }
+        Rectification {
+            r,
+            f,
+            c,
+            t: r[1] * geo.t(),
+        }
+    }
+
+    /// P of camera `i`: [f' 0 c'x Tx; 0 f' c'y Ty; 0 0 1 0], T = f'·t for the right one.
+    fn projection(&self, i: usize) -> [f64; 12] {
+        let (tx, ty) = if i == 1 {
+            (self.f * self.t.x, self.f * self.t.y)
+        } else {
+            (0.0, 0.0)
+        };
+        let (f, cx, cy) = (self.f, self.c.x, self.c.y);
+        [f, 0.0, cx, tx, 0.0, f, cy, ty, 0.0, 0.0, 1.0, 0.0]
+    }
+}
+
+fn ros_file(
+    h: &Header,
+    i: usize,
+    c: &CameraDoc,
+    d: &[f64; 5],
+    geo: &Geometry,
+    rect: &Rectification,
+) -> String {
+    let name = ["left", "right"][i];
     let t = geo.t();
     let ext = format!(
-        "stereo (information only): x_right = R x_left + T, R = {}, T = {}",
+        "stereo: x_right = R x_left + T, R = {}, T = {}",
         flow(&mat_rows(&geo.r).concat()),
         flow(&[t.x, t.y, t.z])
     );
     let bc = baseline_comment(geo);
     let mut s = h.comments(&[
-        "no rectification computed: rectification_matrix = I, projection_matrix = K [I|0]",
-        "(also for the right camera: its P has no -f*B term)",
+        "rectified as OpenCV's stereoRectify (Bouguet): x_rect = rectification_matrix x_cam,",
+        "projection_matrix shared by both cameras but for the right one's Tx = -f'*B",
         ext.as_str(),
         bc.as_str(),
     ]);
@@ -871,19 +940,8 @@ fn ros_file(h: &Header, name: &str, c: &CameraDoc, d: &[f64; 5], geo: &Geometry)
     ros_matrix(&mut s, "camera_matrix", 3, 3, &k_row_major(c));
     let _ = writeln!(s, "distortion_model: plumb_bob");
     ros_matrix(&mut s, "distortion_coefficients", 1, 5, d);
-    ros_matrix(
-        &mut s,
-        "rectification_matrix",
-        3,
-        3,
-        &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-    );
-    ros_matrix(
-        &mut s,
-        "projection_matrix",
-        3,
-        4,
-        &[c.f, 0.0, c.cx, 0.0, 0.0, c.f, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-    );
+    let r: Vec<f64> = mat_rows(&rect.r[i]).concat();
+    ros_matrix(&mut s, "rectification_matrix", 3, 3, &r);
+    ros_matrix(&mut s, "projection_matrix", 3, 4, &rect.projection(i));
     s
 }

@@ -262,6 +262,8 @@ struct ReadBack {
     dist: [[f64; 5]; 2],
     /// x2 = R x1 + T.
     rt: Option<(Matrix3<f64>, Vector3<f64>)>,
+    /// ROS: per camera the rectification R and projection P (row-major 3 × 4).
+    rect: Option<[(Matrix3<f64>, [f64; 12]); 2]>,
 }
 
 fn k_of(k: &[f64]) -> [f64; 4] {
@@ -287,6 +289,7 @@ fn read_back(e: &Exported) -> ReadBack {
                 ],
                 dist: [d("D1"), d("D2")],
                 rt: Some((Matrix3::from_row_slice(&r), Vector3::from_row_slice(&t))),
+                rect: None,
             }
         }
         Format::Ros => {
@@ -297,30 +300,33 @@ fn read_back(e: &Exported) -> ReadBack {
                 assert_eq!(y.get("camera_name").str(), name);
                 assert_eq!(y.get("distortion_model").str(), "plumb_bob");
                 let k = y.get("camera_matrix").matrix(3, 3);
-                assert_eq!(
-                    y.get("rectification_matrix").matrix(3, 3),
-                    vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+                let r = Matrix3::from_row_slice(&y.get("rectification_matrix").matrix(3, 3));
+                assert!(
+                    (r.transpose() * r - Matrix3::identity()).norm() < 1e-12
+                        && r.determinant() > 0.0
                 );
-                let p = y.get("projection_matrix").matrix(3, 4);
+                let p: [f64; 12] = y.get("projection_matrix").matrix(3, 4).try_into().unwrap();
+                // [f' 0 cx' Tx; 0 f' cy' Ty; 0 0 1 0]
                 assert_eq!(
-                    p,
-                    vec![
-                        k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0
-                    ],
-                    "P = K [I|0]"
+                    [p[1], p[4], p[8], p[9], p[10], p[11]],
+                    [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
                 );
+                assert_eq!(p[0], p[5]);
                 let d: [f64; 5] = y
                     .get("distortion_coefficients")
                     .matrix(1, 5)
                     .try_into()
                     .unwrap();
-                (k_of(&k), d)
+                (k_of(&k), d, (r, p))
             };
             let (l, r) = (one("left"), one("right"));
+            assert_eq!((l.2.1[3], l.2.1[7]), (0.0, 0.0), "the left P has no T");
+            assert_eq!(&l.2.1[..3], &r.2.1[..3], "one projection but for T");
             ReadBack {
                 pinhole: [l.0, r.0],
                 dist: [l.1, r.1],
                 rt: None,
+                rect: Some([l.2, r.2]),
             }
         }
         Format::Kalibr => {
@@ -349,6 +355,7 @@ fn read_back(e: &Exported) -> ReadBack {
                     t.fixed_view::<3, 3>(0, 0).into_owned(),
                     t.fixed_view::<3, 1>(0, 3).into_owned(),
                 )),
+                rect: None,
             }
         }
     }
@@ -371,6 +378,103 @@ fn ideal(c: &RadialCamera, px: &Vector2<f64>) -> Vector2<f64> {
 }
 
 const FORMATS: [Format; 3] = [Format::Kalibr, Format::OpenCv, Format::Ros];
+
+/// OpenCV's `undistortPoints` without R and P: the normalised ideal point whose forward
+/// model gives `px`, by Newton with a numerical Jacobian.
+fn undistort(pin: &[f64; 4], d: &[f64; 5], px: &Vector2<f64>) -> Vector2<f64> {
+    let mut x = Vector2::new((px.x - pin[2]) / pin[0], (px.y - pin[3]) / pin[1]);
+    for _ in 0..20 {
+        let e = opencv_forward(pin, d, &x) - px;
+        let h = 1e-7;
+        let jx =
+            (opencv_forward(pin, d, &(x + Vector2::new(h, 0.0))) - opencv_forward(pin, d, &x)) / h;
+        let jy =
+            (opencv_forward(pin, d, &(x + Vector2::new(0.0, h))) - opencv_forward(pin, d, &x)) / h;
+        let j = nalgebra::Matrix2::from_columns(&[jx, jy]);
+        x -= j.try_inverse().unwrap() * e;
+    }
+    x
+}
+
+/// A stereo calibration's points seen through its ROS camera_info files as
+/// `stereo_image_proc` rectifies them: each observed pixel undistorted with K and D,
+/// turned by R, projected by P's 3 × 3 part. The two rows agree, the disparity is f'·B
+/// over the rectified depth, and both pixels are where P projects the point itself.
+fn check_rectified_rows(st: &StereoCalibration, vertical: bool) {
+    let doc = Document {
+        left: CameraDoc::new(&st.left.to_params(), &RadialParams::default()),
+        right: CameraDoc::new(&st.right.to_params(), &RadialParams::default()),
+        stereo: StereoDoc {
+            baseline_m: st.baseline.into(),
+            rotation_right_to_left: RotationDoc::from_matrix(&st.rot_rl),
+            ..paper_doc(false).stereo
+        },
+        ..paper_doc(false)
+    };
+    let e = export(&doc, W, H, Format::Ros).unwrap();
+    let rb = read_back(&e);
+    let rect = rb.rect.unwrap();
+    let tol = 1.5 * (e.fit_max_px[0] + e.fit_max_px[1]) + 1e-6;
+    let (along, across) = if vertical { (1, 0) } else { (0, 1) };
+    let b = -rect[1].1[3 + 4 * along] / rect[1].1[0];
+    assert!((b - st.baseline.norm()).abs() < 1e-9, "B {b}");
+    let mut rng = StdRng::seed_from_u64(7);
+    let mut worst = [0.0f64; 3];
+    let mut n = 0;
+    while n < 300 {
+        let x = Vector3::new(
+            rng.gen_range(-8.0..8.0),
+            rng.gen_range(-6.0..6.0),
+            rng.gen_range(4.0..30.0),
+        );
+        let xr = st.rot_rl.transpose() * (x - st.baseline);
+        let (Some(pl), Some(pr)) = (st.left.project(&x), st.right.project(&xr)) else {
+            continue;
+        };
+        let inside = |p: &Vector2<f64>| {
+            p.x >= 0.0 && p.y >= 0.0 && p.x <= f64::from(W) - 1.0 && p.y <= f64::from(H) - 1.0
+        };
+        if !(inside(&pl.pixel) && inside(&pr.pixel)) {
+            continue;
+        }
+        n += 1;
+        let seen = |i: usize, px: &Vector2<f64>| {
+            let u = undistort(&rb.pinhole[i], &rb.dist[i], px);
+            let ray = rect[i].0 * Vector3::new(u.x, u.y, 1.0);
+            let p = &rect[i].1;
+            Vector2::new(p[0] * ray.x / ray.z + p[2], p[5] * ray.y / ray.z + p[6])
+        };
+        let (ul, ur) = (seen(0, &pl.pixel), seen(1, &pr.pixel));
+        let xrect = rect[0].0 * x;
+        let project = |p: &[f64; 12]| {
+            let h = nalgebra::Matrix3x4::from_row_slice(p) * xrect.push(1.0);
+            Vector2::new(h.x / h.z, h.y / h.z)
+        };
+        let disparity = rect[0].1[0] * b / xrect.z;
+        worst[0] = worst[0].max((ul[across] - ur[across]).abs());
+        worst[1] = worst[1].max((ul[along] - ur[along] - disparity).abs());
+        worst[2] = worst[2].max(
+            (ul - project(&rect[0].1))
+                .norm()
+                .max((ur - project(&rect[1].1)).norm()),
+        );
+    }
+    eprintln!(
+        "rectified (vertical {vertical}): row {:.4} px, disparity {:.4} px, against P {:.4} px (tolerance {tol:.4})",
+        worst[0], worst[1], worst[2]
+    );
+    assert!(worst.iter().all(|&w| w <= tol), "{worst:?} > {tol}");
+}
+
+/// The ROS export's rectification aligns the rows of a rig with a real stereo rotation
+/// and a baseline off the x axis (the paper's truth), and a vertical rig's columns.
+#[test]
+fn ros_rectification_aligns_rows_and_gives_the_disparity() {
+    check_rectified_rows(&truth(), false);
+    let mut vertical = truth();
+    vertical.baseline = Vector3::new(0.02, 0.45, -0.01);
+    check_rectified_rows(&vertical, true);
+}
 
 // ---------------------------------------------------------------------------------------
 
