@@ -517,6 +517,8 @@ pub struct FrontEndFeatures {
     prev: Option<(u32, crate::dataset::GpsIns)>,
     tangent: Option<crate::geodesy::Tangent>,
     rows_total: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
+    /// Epochs the front end refused (frame sizes, a non-finite calibration).
+    errors: u64,
 }
 
 impl FrontEndFeatures {
@@ -534,6 +536,7 @@ impl FrontEndFeatures {
             prev: None,
             tangent: None,
             rows_total: None,
+            errors: 0,
         }
     }
 
@@ -565,25 +568,36 @@ impl FrontEndFeatures {
             lon: pg.lon_deg,
             h: pg.h_m,
         });
-        let track = crate::system::GpsInsTrack::in_frame(
-            &[pg, cur],
-            crate::system::TrackConfig::default(),
-            tangent,
-        )
-        .ok()?;
-        let (a, b) = (track.at(pg.t)?, track.at(cur.t)?);
-        let pose = |n: &crate::system::NavSample| Pose {
-            rot: n.rot_bn,
-            pos: n.pos,
-        };
-        Some(RelativeMotion::from_body(&pose(&a), &pose(&b), sys))
+        // each solution is at its exposure already: converted, not interpolated (a track
+        // of the two cost an allocation per epoch)
+        let (a, b) = (body_pose(&tangent, &pg)?, body_pose(&tangent, &cur)?);
+        Some(RelativeMotion::from_body(&a, &b, sys))
     }
+
+    /// Says the front end's error, at the 1st, 10th, 100th… time.
+    fn refused(&mut self, e: &crate::frontend::FrontEndError) {
+        self.errors += 1;
+        if self.errors == 10u64.pow(self.errors.ilog10()) {
+            eprintln!(
+                "srecal: features: epoch refused by the front end, no rows ({} so far): {e}",
+                self.errors
+            );
+        }
+    }
+}
+
+/// A solution's body pose in the tangent frame n (C_b^n, X_b^n), if finite.
+fn body_pose(tangent: &crate::geodesy::Tangent, g: &crate::dataset::GpsIns) -> Option<Pose> {
+    let (rot, pos) = crate::system::track::body_in(tangent, g);
+    (rot.iter().chain(pos.iter()).all(|x| x.is_finite())).then_some(Pose { rot, pos })
 }
 
 impl crate::pipeline::FeatureInput for FrontEndFeatures {
     fn rows(&mut self, epoch: &crate::pipeline::Epoch, out: &mut Vec<Row>) {
         let (l, r) = (&epoch.left.buf, &epoch.right.buf);
         let motion = self.motion(epoch);
+        // a camera that changed its size rebuilds the front end; the other side then
+        // differs from it until it changes too, which `process` refuses
         if self.fe.is_none() || self.size != (l.width, l.height) {
             self.fe = Some(FrontEnd::new(l.width, l.height, self.cfg));
             self.size = (l.width, l.height);
@@ -596,16 +610,18 @@ impl crate::pipeline::FeatureInput for FrontEndFeatures {
             epipolar_sigma_px: self.epipolar_sigma_px,
             motion: motion.as_ref(),
         };
-        if fe.process(epoch.index, l, r, &geo).is_ok() {
-            let room = out.capacity().saturating_sub(out.len());
-            let rows = fe.rows();
-            out.extend_from_slice(&rows[..rows.len().min(room)]);
-            if let Some(c) = &self.rows_total {
-                c.fetch_add(
-                    rows.len().min(room) as u64,
-                    std::sync::atomic::Ordering::Relaxed,
-                );
-            }
+        if let Err(e) = fe.process(epoch.index, l, r, &geo) {
+            self.refused(&e);
+            return;
+        }
+        let room = out.capacity().saturating_sub(out.len());
+        let rows = fe.rows();
+        out.extend_from_slice(&rows[..rows.len().min(room)]);
+        if let Some(c) = &self.rows_total {
+            c.fetch_add(
+                rows.len().min(room) as u64,
+                std::sync::atomic::Ordering::Relaxed,
+            );
         }
     }
 }

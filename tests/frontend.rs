@@ -549,6 +549,103 @@ fn bad_input_is_an_error_not_a_panic() {
     // a blank frame gives no features, and no panic
     let stats = fe.process(1, &l, &l, &geometry(&cal, None)).unwrap();
     assert_eq!(stats.features, 0);
+    // frames without room for a patch are refused, also by a front end built for them
+    for (w, h) in [(0, 0), (0, 480), (8, 8), (640, 15)] {
+        let tiny = FrameBuf::new(w, h);
+        let mut fe = FrontEnd::new(w, h, Config::default());
+        assert_eq!(
+            fe.process(0, &tiny, &tiny, &geometry(&cal, None)),
+            Err(FrontEndError::TooSmall { got: (w, h) }),
+            "{w}×{h}"
+        );
+    }
+    // no corners wanted, and an epipolar σ too large for an i32: no panic, no overflow
+    let (scene, pose) = (plane(), Pose::identity());
+    let (l, r) = render(&scene, &cal, &pose);
+    let mut cfg = Config::default();
+    cfg.harris.per_cell = 0;
+    let stats = FrontEnd::new(W, H, cfg)
+        .process(0, &l, &r, &geometry(&cal, None))
+        .unwrap();
+    assert_eq!(stats.features, 0);
+    let huge = Geometry {
+        epipolar_sigma_px: 1e12,
+        ..geometry(&cal, None)
+    };
+    let stats = FrontEnd::new(W, H, Config::default())
+        .process(0, &l, &r, &huge)
+        .unwrap();
+    assert!(stats.new_tracks > 100, "the band is capped: {stats:?}");
+}
+
+/// The live feature stage with a GPS/INS solution and a nominal system calibration (the
+/// motion path) allocates nothing per epoch once its front end is built (it built a
+/// two-record track, one allocation, every epoch).
+#[test]
+fn live_feature_stage_with_motion_does_not_allocate() {
+    use srecal::calib::SystemCalibration;
+    use srecal::capture::FrameMeta;
+    use srecal::dataset::GpsIns;
+    use srecal::imaging::FrontEndFeatures;
+    use srecal::pipeline::{Epoch, FeatureInput, FrameMsg, TimeFrom};
+    use srecal::sync::Side;
+    let (cal, scene, poses) = (rig(), plane(), trajectory());
+    let frames: Vec<_> = poses.iter().map(|p| render(&scene, &cal, p)).collect();
+    // camera z forward = body x: C_c^b maps camera (x right, y down, z ahead) to body
+    let sys = SystemCalibration {
+        lever_arm: Vector3::zeros(),
+        rot_cb: Matrix3::new(0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+        scale: 1.0,
+    };
+    let mut stage = FrontEndFeatures::new(cal.clone(), Some(sys));
+    let msg = |side, buf: &FrameBuf, k: u32| FrameMsg {
+        side,
+        meta: FrameMeta {
+            sequence: k,
+            t_mono_ns: u64::from(k) * 100_000_000,
+            width: W,
+            height: H,
+        },
+        buf: buf.clone(),
+        received_ns: 0,
+    };
+    let epochs: Vec<Epoch> = (0..9u32)
+        .map(|k| {
+            let (l, r) = &frames[if k == 0 { 0 } else { 1 + (k as usize + 1) % 2 }];
+            Epoch {
+                index: k,
+                t: f64::from(k) * 0.1,
+                time_from: TimeFrom::Recorded,
+                nav: Some(GpsIns {
+                    t: f64::from(k) * 0.1,
+                    lat_deg: 45.0,
+                    lon_deg: 7.0 + 1e-6 * f64::from(k),
+                    h_m: 250.0,
+                    roll_deg: 0.0,
+                    pitch_deg: 0.0,
+                    heading_deg: 90.0,
+                    sd: None,
+                }),
+                left: msg(Side::Left, l, k),
+                right: msg(Side::Right, r, k),
+            }
+        })
+        .collect();
+    let mut out = Vec::with_capacity(4096);
+    for e in &epochs[..2] {
+        out.clear();
+        stage.rows(e, &mut out);
+    }
+    let (_, n) = allocations(|| {
+        for e in &epochs[2..] {
+            out.clear();
+            stage.rows(e, &mut out);
+        }
+    });
+    assert_eq!(
+        n, 0,
+        "{n} allocations in 7 epochs of the live feature stage"
+    );
 }
 
 #[test]

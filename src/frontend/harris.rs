@@ -253,6 +253,9 @@ impl Harris {
         const RUN: usize = 16;
         let w = self.width;
         let cap = cfg.per_cell.min(CELL_CAP);
+        if cap == 0 {
+            return; // no corners wanted (and `insert` needs room for one)
+        }
         let row = |r: usize| (r % 3) * w;
         let (o, om, op) = (row(y), row(y - 1), row(y + 1));
         let mut x = x0;

@@ -212,7 +212,12 @@ pub enum FrontEndError {
     },
     /// The calibration or motion holds a NaN or infinity.
     NonFinite,
+    /// Frames smaller than [`MIN_SIDE`] on a side hold no usable patch.
+    TooSmall { got: (u32, u32) },
 }
+
+/// Smallest image side the front end takes (px): a patch, its margin, and room to move.
+pub const MIN_SIDE: u32 = 16;
 
 impl std::fmt::Display for FrontEndError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -223,6 +228,11 @@ impl std::fmt::Display for FrontEndError {
                 got.0, got.1, expected.0, expected.1
             ),
             FrontEndError::NonFinite => write!(f, "calibration or motion is not finite"),
+            FrontEndError::TooSmall { got } => write!(
+                f,
+                "frame is {}×{}: the front end needs at least {MIN_SIDE}×{MIN_SIDE}",
+                got.0, got.1
+            ),
         }
     }
 }
@@ -348,6 +358,11 @@ impl FrontEnd {
         geo: &Geometry<'_>,
     ) -> Result<(), FrontEndError> {
         for img in [left, right] {
+            if img.width < MIN_SIDE || img.height < MIN_SIDE {
+                return Err(FrontEndError::TooSmall {
+                    got: (img.width, img.height),
+                });
+            }
             if img.width != self.width
                 || img.height != self.height
                 || img.data.len() != self.width as usize * self.height as usize
@@ -384,7 +399,8 @@ impl FrontEnd {
         StereoSearch {
             calib: geo.calib,
             rho_max: 1.0 / self.cfg.min_depth.max(1e-3),
-            band: ((3.0 * geo.epipolar_sigma_px.max(0.0)).ceil() as i32 + 1).min(12),
+            // capped in f64: a huge σ must not overflow the cast
+            band: ((3.0 * geo.epipolar_sigma_px.max(0.0)).ceil().min(11.0) as i32 + 1),
             window: self.cfg.radius,
             limits: self.cfg.limits,
             edge: self.edge(),

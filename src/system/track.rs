@@ -158,6 +158,20 @@ pub fn euler_to_dcm(roll: f64, pitch: f64, heading: f64) -> Matrix3<f64> {
         * so3::exp(&(Vector3::x() * roll))
 }
 
+/// A record's body attitude C_b^n and position X_b^n in the tangent frame n.
+pub fn body_in(tangent: &Tangent, r: &GpsIns) -> (Matrix3<f64>, Vector3<f64>) {
+    let c_ln = tangent.rot_local_to_tangent(r.lat_deg, r.lon_deg);
+    let (roll, pitch, heading) = (
+        r.roll_deg.to_radians(),
+        r.pitch_deg.to_radians(),
+        r.heading_deg.to_radians(),
+    );
+    (
+        c_ln * euler_to_dcm(roll, pitch, heading),
+        tangent.ned(r.lat_deg, r.lon_deg, r.h_m),
+    )
+}
+
 /// The GPS/INS records of a run, converted to n and ready for interpolation.
 #[derive(Clone, Debug)]
 pub struct GpsInsTrack {
@@ -216,13 +230,12 @@ impl GpsInsTrack {
                 r.pitch_deg.to_radians(),
                 r.heading_deg.to_radians(),
             );
-            let c_ln = tangent.rot_local_to_tangent(r.lat_deg, r.lon_deg);
-            let c_bn = c_ln * euler_to_dcm(roll, pitch, heading);
+            let (c_bn, pos) = body_in(&tangent, r);
             nodes.push(Node {
                 t: r.t,
                 lat: r.lat_deg,
                 lon: r.lon_deg,
-                pos: tangent.ned(r.lat_deg, r.lon_deg, r.h_m),
+                pos,
                 q: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_bn)),
                 roll,
                 pitch,
