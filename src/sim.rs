@@ -862,11 +862,18 @@ pub fn simulate_with_truth(o: &SimOptions) -> (Dataset, SimTruth) {
     let bumped = o.bump.map(|b| (b.epoch, b.stereo(&stereo)));
     let bumped_system = o.bump.map(|b| (b.epoch, b.system(&system)));
     let last_epoch = o.epochs.saturating_sub(1) as u64;
+    // truth.json holds what is in force at the last epoch: the bumped values once the
+    // bump has happened (the system's too: a bore-sight bump wrote the old one)
+    let in_force = |k: u32| (k as u64) <= last_epoch;
     let final_stereo = match &bumped {
-        Some((k, s)) if (*k as u64) <= last_epoch => s,
+        Some((k, s)) if in_force(*k) => s,
         _ => &stereo,
     };
-    let doc = truth_document(final_stereo, &system, t_last, last_epoch);
+    let final_system = match &bumped_system {
+        Some((k, s)) if in_force(*k) => s,
+        _ => &system,
+    };
+    let doc = truth_document(final_stereo, final_system, t_last, last_epoch);
     let dataset = Dataset {
         info: info(o),
         epochs: (0..o.epochs)

@@ -487,6 +487,73 @@ fn temporal_rows_chain_and_agree_with_truth() {
     assert_eq!(ids.len(), rows_by_epoch[2].len());
 }
 
+/// Grey levels mapped by `gain` and `offset` (clamped), as a camera exposing on its own
+/// would differ.
+fn exposed(img: &FrameBuf, gain: f64, offset: f64) -> FrameBuf {
+    let mut out = img.clone();
+    for v in &mut out.data {
+        *v = (f64::from(*v) * gain + offset).round().clamp(0.0, 255.0) as u8;
+    }
+    out
+}
+
+/// The two cameras exposing on their own (the right image brighter, darker, of other
+/// contrast) and an exposure step of the left camera between frames: stereo and temporal
+/// matches are kept (a right image 20 grey levels brighter had 33 new tracks of 844, a
+/// gain of 0.8 none; a 25 % step between frames ended every track).
+#[test]
+fn independent_exposures_keep_the_matches() {
+    let (cal, scene, poses) = (rig(), plane(), trajectory());
+    let frames: Vec<_> = poses[..2].iter().map(|p| render(&scene, &cal, p)).collect();
+    let motion = RelativeMotion::from_poses(&poses[0], &poses[1]);
+    let run = |right_as: (f64, f64), left_step: (f64, f64)| {
+        let mut fe = FrontEnd::new(W, H, Config::default());
+        let s0 = fe
+            .process(
+                0,
+                &frames[0].0,
+                &exposed(&frames[0].1, right_as.0, right_as.1),
+                &geometry(&cal, None),
+            )
+            .unwrap();
+        let l1 = exposed(&frames[1].0, left_step.0, left_step.1);
+        let r1 = exposed(
+            &frames[1].1,
+            left_step.0 * right_as.0,
+            left_step.1 + right_as.1,
+        );
+        let s1 = fe
+            .process(1, &l1, &r1, &geometry(&cal, Some(&motion)))
+            .unwrap();
+        (s0.new_tracks, s1.rows)
+    };
+    let (new0, rows0) = run((1.0, 0.0), (1.0, 0.0));
+    eprintln!("same exposure: {new0} new tracks, {rows0} rows");
+    assert!(new0 > 500 && rows0 > 400);
+    for (right_as, left_step) in [
+        ((1.0, 20.0), (1.0, 0.0)),
+        ((1.0, -25.0), (1.0, 0.0)),
+        ((1.2, 0.0), (1.0, 0.0)),
+        ((0.8, 0.0), (1.0, 0.0)),
+        ((1.0, 0.0), (1.25, 0.0)),
+        ((1.1, -10.0), (0.8, 15.0)),
+    ] {
+        let (new, rows) = run(right_as, left_step);
+        eprintln!(
+            "right ×{} {:+}, left step ×{} {:+}: {new} new tracks, {rows} rows",
+            right_as.0, right_as.1, left_step.0, left_step.1
+        );
+        assert!(
+            new as f64 >= 0.9 * new0 as f64 && rows as f64 >= 0.85 * rows0 as f64,
+            "right ×{} {:+}, left ×{} {:+}: {new} new tracks, {rows} rows against {new0}, {rows0}",
+            right_as.0,
+            right_as.1,
+            left_step.0,
+            left_step.1
+        );
+    }
+}
+
 #[test]
 fn an_epoch_gap_ends_every_track() {
     let (cal, scene, poses) = (rig(), plane(), trajectory());

@@ -309,6 +309,32 @@ fn bump_changes_the_truth_rotation() {
     assert!(d.info.description.contains("bump epoch 50"));
 }
 
+/// A bore-sight bump is in truth.json's `system` (it held the bore-sight before it).
+#[test]
+fn bump_of_the_boresight_is_in_the_truth_document() {
+    let bump = Bump {
+        epoch: 10,
+        boresight_rotvec_deg: [0.2, 0.0, 0.0],
+        ..Bump::default()
+    };
+    let o = SimOptions {
+        points_per_epoch: 20,
+        epochs: 40,
+        bump: Some(bump),
+        ..SimOptions::paper(5)
+    };
+    let (d, t) = simulate_with_truth(&o);
+    let (_, bumped) = t.bumped_system.unwrap();
+    assert!(
+        (so3::log(&(t.system.rot_cb.transpose() * bumped.rot_cb))
+            - Vector3::new(0.2f64.to_radians(), 0.0, 0.0))
+        .norm()
+            < 1e-12
+    );
+    let doc = d.truth.unwrap().system.unwrap().rotation_camera_to_body;
+    assert!((so3::from_quat_wxyz(doc.quat_wxyz) - bumped.rot_cb).norm() < 1e-12);
+}
+
 #[test]
 fn truth_document_is_the_true_calibration() {
     let (d, t) = paper();

@@ -458,7 +458,8 @@ fn step2(seeds: u64, epochs: usize, points: usize) {
                 let (v, unit) = match i {
                     0..=2 => (err[i] * 1e3, "mm"),
                     3..=5 => (err[i].to_degrees() * 1e3, "mdeg"),
-                    _ => (err[i] * 1e6, "ppm"),
+                    // relative (σ, and so z, are absolute: s·σ_ln s)
+                    _ => ((c.scale / t.scale - 1.0) * 1e6, "ppm"),
                 };
                 let held = if e.observed[i] { "" } else { " (held)" };
                 format!("{v:+.1} {unit} ({z:+.2}σ){held}")

@@ -17,6 +17,13 @@ pub const PATCH_LEN: usize = PATCH * PATCH;
 /// its gradients and bilinear samples reach.
 pub const MARGIN: i32 = HALF + 1;
 
+/// A frame's grey-level mean and standard deviation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Exposure {
+    pub mean: f64,
+    pub sd: f64,
+}
+
 #[derive(Clone, Debug)]
 pub struct Padded {
     pub width: usize,
@@ -42,6 +49,58 @@ impl Padded {
         for (y, row) in src.data.chunks_exact(w).take(self.height).enumerate() {
             let o = self.index(0, y as i32);
             self.data[o..o + w].copy_from_slice(row);
+        }
+    }
+
+    /// Mean and standard deviation of the image's grey levels (not the border's), from
+    /// every 4th row: plenty for a whole frame's, at a quarter of the reads.
+    pub fn exposure(&self) -> Exposure {
+        let (mut sum, mut sq, mut n) = (0u64, 0u64, 0usize);
+        for y in (0..self.height as i32).step_by(4) {
+            n += self.width;
+            let o = self.index(0, y);
+            for &v in &self.data[o..o + self.width] {
+                sum += u64::from(v);
+                sq += u64::from(v) * u64::from(v);
+            }
+        }
+        let n = n.max(1) as f64;
+        let mean = sum as f64 / n;
+        Exposure {
+            mean,
+            sd: (sq as f64 / n - mean * mean).max(0.0).sqrt(),
+        }
+    }
+
+    /// Maps the grey levels by the gain and offset that give the image `target`'s mean
+    /// and standard deviation: the SAD matchers compare raw grey levels, and two cameras
+    /// exposing on their own (or one camera's exposure step between frames) differ by
+    /// about a gain and an offset over the whole frame (a right image 20 grey levels
+    /// brighter lost 96 % of the stereo matches). The gain stays within [¼, 4] (a
+    /// nearly flat frame is not blown up into its noise). Views of one exposure differ
+    /// too, by what each sees (on the rendered replica by up to 4 % and 7 grey levels;
+    /// matching those cost 4 % of the rows, the central half's statistics differ more):
+    /// within 8 % and 8 grey levels the image is left as it is.
+    /// `own` is the image's [`exposure`](Self::exposure).
+    pub fn match_exposure(&mut self, own: Exposure, target: Exposure) {
+        let gain = if own.sd >= 1.0 && target.sd >= 1.0 {
+            (target.sd / own.sd).clamp(0.25, 4.0)
+        } else {
+            1.0
+        };
+        if (gain - 1.0).abs() < 0.08 && (target.mean - own.mean).abs() < 8.0 {
+            return;
+        }
+        let lut: [u8; 256] = core::array::from_fn(|v| {
+            ((v as f64 - own.mean) * gain + target.mean)
+                .round()
+                .clamp(0.0, 255.0) as u8
+        });
+        for y in 0..self.height as i32 {
+            let o = self.index(0, y);
+            for v in &mut self.data[o..o + self.width] {
+                *v = lut[usize::from(*v)];
+            }
         }
     }
 

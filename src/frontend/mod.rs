@@ -41,7 +41,7 @@ use crate::capture::FrameBuf;
 use crate::dataset::Row;
 use crate::pose::Pose;
 use harris::{CELLS, Harris, HarrisConfig, cell_of};
-use image::Padded;
+use image::{Exposure, Padded};
 use nalgebra::{Matrix3, Vector3};
 use std::time::Instant;
 use stereo::{MatchLimits, StereoMatcher, StereoReject, StereoSearch};
@@ -267,6 +267,8 @@ pub struct FrontEnd {
     per_cell: [usize; CELLS],
     next_id: u64,
     prev_epoch: Option<u32>,
+    /// The exposure of `prev_left` as captured.
+    prev_exposure: Exposure,
 }
 
 impl FrontEnd {
@@ -294,6 +296,7 @@ impl FrontEnd {
             per_cell: [0; CELLS],
             next_id: 0,
             prev_epoch: None,
+            prev_exposure: Exposure { mean: 0.0, sd: 0.0 },
         }
     }
 
@@ -324,6 +327,12 @@ impl FrontEnd {
         std::mem::swap(&mut self.left, &mut self.prev_left);
         self.left.load(left);
         self.right.load(right);
+        // the right image and the previous left (used only against this left, and only
+        // now) take this left image's exposure: SAD compares raw grey levels
+        let exposure = self.left.exposure();
+        self.right.match_exposure(self.right.exposure(), exposure);
+        let prev = std::mem::replace(&mut self.prev_exposure, exposure);
+        self.prev_left.match_exposure(prev, exposure);
         self.rows.clear();
         self.cur.clear();
         let mut stats = FrameStats::default();
