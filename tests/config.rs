@@ -167,6 +167,11 @@ fn every_error_names_its_key() {
         "[stereo]\nbaseline_nominal_m = -0.65\n",
         "stereo.baseline_nominal_m[0]",
     );
+    // a diagonal rig: the stereo matching searches along rows
+    bad(
+        "[stereo]\nbaseline_nominal_m = [0.46, 0.46, 0.0]\n",
+        "stereo.baseline_nominal_m",
+    );
     bad(
         "[system]\nlever_arm_sigma_m = [0.1, 0, 0.1]\n",
         "system.lever_arm_sigma_m[1]",

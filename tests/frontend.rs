@@ -554,6 +554,70 @@ fn independent_exposures_keep_the_matches() {
     }
 }
 
+/// A long focal length: the disparity range from infinity to the nearest depth
+/// searched is wider than the cost map, which now keeps the far end (a 1280×960 camera
+/// at f = 2000 px found 1 track on a plane at 30 m, and 785 at 6 m).
+#[test]
+fn a_disparity_range_wider_than_the_map_keeps_the_far_field() {
+    let (w, h) = (1280, 960);
+    let cam = srecal::camera::RadialCamera::nominal(2000.0, 639.5, 479.5);
+    let cal = StereoCalibration {
+        left: cam.clone(),
+        right: cam,
+        baseline: Vector3::new(0.65, 0.0, 0.0),
+        rot_rl: Matrix3::identity(),
+    };
+    for depth in [6.0, 30.0] {
+        let scene = PlaneScene { depth, ..plane() };
+        let (mut l, mut r) = (FrameBuf::new(w, h), FrameBuf::new(w, h));
+        scene.render_stereo(&cal, &Pose::identity(), &mut l, &mut r);
+        let s = FrontEnd::new(w, h, Config::default())
+            .process(0, &l, &r, &geometry(&cal, None))
+            .unwrap();
+        eprintln!("plane at {depth} m: {s:?}");
+        assert!(s.new_tracks > 300, "{depth} m: {} new tracks", s.new_tracks);
+    }
+}
+
+/// A strong k1 whose model stops before the nearest depth searched at the image's left
+/// edge: the curve ends nearer to infinity instead of the match being lost (the
+/// leftmost 80 px held about half the features of the rest).
+#[test]
+fn the_image_edge_keeps_its_matches_under_strong_distortion() {
+    let nominal = srecal::camera::RadialCamera::nominal(686.2, 319.5, 239.5);
+    let mut p = nominal.to_params();
+    p.k1 = 1e-6;
+    let cam = srecal::camera::RadialCamera::from_params(686.2, 319.5, 239.5, &p);
+    let cal = StereoCalibration {
+        left: cam.clone(),
+        right: cam,
+        baseline: Vector3::new(0.65, 0.0, 0.0),
+        rot_rl: Matrix3::identity(),
+    };
+    let scene = PlaneScene {
+        depth: 20.0,
+        ..plane()
+    };
+    let (l, r) = render(&scene, &cal, &Pose::identity());
+    let mut fe = FrontEnd::new(W, H, Config::default());
+    fe.process(0, &l, &r, &geometry(&cal, None)).unwrap();
+    let mut bands = [0usize; 8];
+    for f in fe.features() {
+        bands[((f.left[0] / 80.0) as usize).min(7)] += 1;
+    }
+    let mut inner: Vec<usize> = bands[1..7].to_vec();
+    inner.sort_unstable();
+    eprintln!("features per 80 px band: {bands:?}");
+    // of the leftmost band, the right camera sees all but its first disparity's width
+    let seen = (80.0 - 686.2 * 0.65 / 20.0) / 80.0;
+    assert!(
+        bands[0] as f64 >= 0.9 * seen * inner[3] as f64,
+        "left edge {} against a median {} ({seen:.2} of it in the right image)",
+        bands[0],
+        inner[3]
+    );
+}
+
 #[test]
 fn an_epoch_gap_ends_every_track() {
     let (cal, scene, poses) = (rig(), plane(), trajectory());

@@ -4,14 +4,23 @@
 
 use serialport::{SerialPort, TTYPort};
 use srecal::gnss::{MAX_LINE, novatel_crc32};
-use srecal::sensors::{GnssEvent, ReaderSummary, SerialConfig, spawn_reader};
+use srecal::sensors::{GnssEvent, ReaderSummary, SerialConfig, read};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
+
+/// The reader on a thread of its own, as the pipeline runs it.
+fn spawn_reader(
+    cfg: SerialConfig,
+    out: SyncSender<GnssEvent>,
+    stop: Arc<AtomicBool>,
+) -> JoinHandle<ReaderSummary> {
+    thread::spawn(move || read(&cfg, out, &stop))
+}
 
 fn nmea(body: &str) -> String {
     let sum = body.bytes().fold(0u8, |x, b| x ^ b);

@@ -8,7 +8,7 @@
 //! right image to the left along the reverse curve (left-right consistency).
 
 use super::image::{PATCH_LEN, Padded};
-use super::sad::{Best, CostMap, LANES, Wide, sad16_rows};
+use super::sad::{Best, CostMap, LANES, MAX_COLS, Wide, sad16_rows};
 use super::subpixel::Refiner;
 use crate::calib::StereoCalibration;
 use crate::camera::{CameraModel, RadialCamera};
@@ -78,14 +78,26 @@ impl Curve {
         let a = from
             .unproject_ray(&Vector2::new(pixel[0], pixel[1]))
             .normalize();
-        let at = |i: usize| c * (a - o * (rho_max * i as f64 / 2.0));
-        // two of the three projections interleaved (each is a chain of divisions)
-        let [p0, p1] = to.project_point_pair(&at(0), to, &at(1));
-        let (p0, p1, p2) = (p0?.0, p1?.0, to.project_point(&at(2))?.0);
-        Some(Curve {
-            u: [p0.x, p1.x, p2.x],
-            v: [p0.y, p1.y, p2.y],
-        })
+        // the nearest depths may look past the model's valid region (an image edge with a
+        // strong k1): the curve then ends nearer to infinity rather than not at all
+        let mut rho = rho_max;
+        for _ in 0..4 {
+            let at = |i: usize| c * (a - o * (rho * i as f64 / 2.0));
+            // two of the three projections interleaved (each is a chain of divisions)
+            let [p0, p1] = to.project_point_pair(&at(0), to, &at(1));
+            match (p0, p1, to.project_point(&at(2))) {
+                (Some(p0), Some(p1), Some(p2)) => {
+                    let (p0, p1, p2) = (p0.0, p1.0, p2.0);
+                    return Some(Curve {
+                        u: [p0.x, p1.x, p2.x],
+                        v: [p0.y, p1.y, p2.y],
+                    });
+                }
+                (None, ..) => return None,
+                _ => rho /= 2.0,
+            }
+        }
+        None
     }
 
     /// v on the curve at u (quadratic through the samples; constant if they coincide).
@@ -123,6 +135,17 @@ fn search_curve(
     }
     if ua > ub {
         return None;
+    }
+    // more columns than the map holds (a long focal length, a wide baseline): keep the
+    // end towards infinity (u[0]), where most of a road scene's points are, not the
+    // nearest depths (the map clips its far end)
+    let cols = MAX_COLS as i32;
+    if ub - ua + 1 > cols {
+        if curve.u[0] >= curve.u[2] {
+            ua = ub - cols + 1;
+        } else {
+            ub = ua + cols - 1;
+        }
     }
     let v_of = |u: i32| curve.v_at(u as f64);
     let (mut vlo, mut vhi) = (f64::INFINITY, f64::NEG_INFINITY);
