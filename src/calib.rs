@@ -43,7 +43,12 @@ impl Nominal {
 /// - intrinsics carry over unchanged (its image x is our u): left df −2, dcx 2.5,
 ///   dcy −3; right df 2, dcx −2, dcy 1; k1 5e−7, k2 4e−13, k3 4.5e−19 for both;
 /// - baseline (paper x 0.01, y 0.65 free, z "−0.1", a misprint for −0.01 given every
-///   estimate in Table 5 is −0.012..−0.013) → ours (0.65, 0.01, −0.01) m;
+///   estimate in Table 5 is −0.012..−0.013) → ours (0.65, 0.01, −0.01) m. Its z keeps
+///   the paper's sign, which the axis map above would turn to +0.01 (as it does the
+///   rotation's z): the simulated rig is the paper's mirrored in that one component (a
+///   reviewer's parity argument; the paper's own axes are ambiguous, its road test reads
+///   x as horizontal). No figure here depends on it: the baseline does not enter the
+///   map error, and the paper's SRE2 baseline is mapped alike;
 /// - relative rotation angles (paper −0.25°, 0.5°, 0°) → rotation vector
 ///   (0.5°, −0.25°, 0°), taking the paper's small Euler angles as a rotation vector.
 pub fn paper_truth(nominal: Nominal) -> StereoCalibration {

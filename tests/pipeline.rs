@@ -131,16 +131,23 @@ struct Receiver {
     handle: Option<JoinHandle<()>>,
     clocks: Clocks,
     frames: (u64, u64),
+    /// Solutions per second.
+    rate_hz: f64,
 }
 
 impl Receiver {
     fn start(link: &Path, clocks: Clocks, frames: (u64, u64)) -> Receiver {
+        Receiver::start_at(link, clocks, frames, 10.0)
+    }
+
+    fn start_at(link: &Path, clocks: Clocks, frames: (u64, u64), rate_hz: f64) -> Receiver {
         let mut r = Receiver {
             link: link.to_path_buf(),
             quit: Arc::new(AtomicBool::new(false)),
             handle: None,
             clocks,
             frames,
+            rate_hz,
         };
         r.reopen();
         r
@@ -152,7 +159,7 @@ impl Receiver {
         std::os::unix::fs::symlink(&path, &self.link).unwrap();
         let quit = Arc::new(AtomicBool::new(false));
         self.quit = quit.clone();
-        let (clocks, (start_ns, period_ns)) = (self.clocks, self.frames);
+        let (clocks, (start_ns, period_ns), rate) = (self.clocks, self.frames, self.rate_hz);
         self.handle = Some(thread::spawn(move || {
             let _slave = slave;
             let _ = master.set_timeout(Duration::from_millis(50));
@@ -160,10 +167,10 @@ impl Receiver {
             let mut next_frame = None;
             while !quit.load(Ordering::Relaxed) {
                 let now = monotonic_ns();
-                let epoch = (clocks.gps(now) * 10.0).floor() as u64;
+                let epoch = (clocks.gps(now) * rate).floor() as u64;
                 let mut out = String::new();
                 if last_epoch != Some(epoch) {
-                    out += &burst(epoch as f64 / 10.0, epoch);
+                    out += &burst(epoch as f64 / rate, epoch);
                     last_epoch = Some(epoch);
                 }
                 // a mark for each left exposure, a few ms after it (from now on)
@@ -240,20 +247,29 @@ fn sim_rows() -> Dataset {
 
 impl Run {
     fn start(name: &str) -> Run {
-        Run::start_tapped(name, None)
+        Run::start_with(name, (10.0, 10.0), None)
     }
 
     /// With the GPS/INS solutions also sent to `nav_tap` (as `srecal record` does).
     fn start_tapped(name: &str, nav_tap: Option<crossbeam_channel::Sender<GpsIns>>) -> Run {
+        Run::start_with(name, (10.0, 10.0), nav_tap)
+    }
+
+    /// Cameras and GPS/INS solutions at `(fps, hz)`.
+    fn start_with(
+        name: &str,
+        (fps, hz): (f64, f64),
+        nav_tap: Option<crossbeam_channel::Sender<GpsIns>>,
+    ) -> Run {
         let dir = TempDir::new("pipeline", name);
         let clocks = Clocks {
             host0_ns: monotonic_ns(),
         };
-        let (left, right) = small_pair(10.0);
+        let (left, right) = small_pair(fps);
         let controls = (left.control(), right.control());
         let frames = (left.config().start_ns.unwrap(), left.period_ns());
         let link = dir.0.join("gnss");
-        let gnss = Receiver::start(&link, clocks, frames);
+        let gnss = Receiver::start_at(&link, clocks, frames, hz);
         let (tx, rx) = crossbeam_channel::bounded(10_000);
         let cfg = Config::default();
         let ds = sim_rows();
@@ -405,6 +421,25 @@ fn documents_come_out_of_the_pipeline_with_exposures_on_the_mark_times() {
         "{serial:?}"
     );
     assert!(s.solutions >= 20, "{} solutions", s.solutions);
+}
+
+/// 30 Hz cameras with a 5 Hz GPS/INS: an epoch waits for the solution after it (up to
+/// 200 ms and the messages' latency), which 4 waiting epochs (133 ms) did not allow:
+/// most epochs went without a solution.
+#[test]
+fn fast_cameras_wait_for_a_slow_solution() {
+    let run = Run::start_with("slow-nav", (30.0, 5.0), None);
+    thread::sleep(Duration::from_millis(3000));
+    let (s, _) = run.stop();
+    eprintln!("{s}");
+    assert!(s.epochs >= 60, "{} epochs in 3 s at 30 Hz", s.epochs);
+    // the first epochs come before the first solution, the last ones at the stop
+    assert!(
+        s.epochs_without_nav <= 12,
+        "{} of {} epochs without a solution",
+        s.epochs_without_nav,
+        s.epochs
+    );
 }
 
 #[test]

@@ -401,7 +401,10 @@ impl Pipeline {
         let (feature_lane, feature_rx) = lane::lane(2, bp);
         let (doc_lane, doc_rx) = lane::lane(8, bp);
         let (w, h) = settings.frame_size;
-        let pools = [0, 1].map(|_| lane::Pool::new((0..12).map(|_| FrameBuf::new(w, h))));
+        // frames waiting for their solution, pairing, on their way to and in the features
+        // stage, with a few to spare for the capture queue
+        let frames = synchroniser::PENDING + crate::sync::pair::DEPTH + 4;
+        let pools = [0, 1].map(|_| lane::Pool::new((0..frames).map(|_| FrameBuf::new(w, h))));
         let row_pool = lane::Pool::new((0..5).map(|_| Vec::with_capacity(crate::tracks::MAX_ROWS)));
 
         let mut others = vec![

@@ -25,6 +25,11 @@ use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+/// Epochs that wait at most for their mark and solution, the oldest resolved without
+/// when one more comes: 8 frame periods (267 ms at 30 Hz) cover a 5 Hz solution and its
+/// latency; with 4, a 30 Hz camera's epochs went out before a 5–10 Hz solution came.
+pub(super) const PENDING: usize = 8;
+
 pub(super) struct Io {
     pub frames: [Receiver<FrameMsg>; 2],
     pub gnss: Feed,
@@ -98,7 +103,7 @@ struct Sync {
     nav: Nav,
     pairer: Pairer<FrameMsg>,
     stamps: [StampCheck; 2],
-    pending: Deque<Pending, 4>,
+    pending: Deque<Pending, PENDING>,
     epochs: EpochCounter,
 }
 
