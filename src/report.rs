@@ -170,7 +170,9 @@ pub fn table(
                 "ray map",
                 map_error as fn(&RadialCamera, &RadialCamera, u32, u32) -> f64,
             ),
-            ("ideal-point map", ideal_map_error),
+            // conventions.md's, printed because it is defined there: it does not see f
+            // and hardly c (the ray map does)
+            ("ideal-point map (blind to f)", ideal_map_error),
         ] {
             let _ = write!(
                 s,
