@@ -645,9 +645,6 @@ fn key_at(text: &str, line_start: usize) -> Option<String> {
 // Validation
 
 /// `lo < v ≤ hi` (open_lo) or `lo ≤ v ≤ hi`.
-/// Largest angle (°) between the nominal baseline and the left camera's x axis.
-pub const MAX_BASELINE_OFF_AXIS_DEG: f64 = 20.0;
-
 fn range(key: &str, v: f64, lo: f64, hi: f64, open_lo: bool) -> Result<(), ConfigError> {
     let ok = v.is_finite() && if open_lo { v > lo } else { v >= lo } && v <= hi;
     if ok {
@@ -761,19 +758,6 @@ impl Config {
         range("stereo.baseline_nominal_m[0]", b[0], 0.0, 5.0, true)?;
         range("stereo.baseline_nominal_m[1]", b[1], -1.0, 1.0, false)?;
         range("stereo.baseline_nominal_m[2]", b[2], -1.0, 1.0, false)?;
-        // the image front end searches the epipolar curve as a function of u: a baseline
-        // far from the camera x axis (a vertical or diagonal rig) finds almost no matches
-        let off_axis = b[1].hypot(b[2]).atan2(b[0]).to_degrees();
-        if off_axis > MAX_BASELINE_OFF_AXIS_DEG {
-            return Err(invalid(
-                "stereo.baseline_nominal_m",
-                format!(
-                    "points {off_axis:.1}° away from the left camera's x axis: the stereo \
-                     matching needs a side-by-side rig (within {MAX_BASELINE_OFF_AXIS_DEG}°); \
-                     for a vertical rig, turn both cameras by 90° about their optical axes"
-                ),
-            ));
-        }
 
         // [prior]
         let p = &self.prior;

@@ -135,11 +135,32 @@ fn wait(p: Pipeline, mut progress: impl FnMut(&Pipeline)) -> Result<Summary> {
     ))
 }
 
-/// What `srecal run` would refuse on this machine before it starts (its output and
-/// state folders), checked without creating or binding anything: `srecal check-config`
-/// reports it. Cameras and the serial port are not among it: `run` waits for them.
+/// Largest angle (°) between the nominal baseline and the left camera's x axis that the
+/// image front end takes.
+pub const MAX_BASELINE_OFF_AXIS_DEG: f64 = 20.0;
+
+/// The image front end searches the epipolar curve as a function of u: a rig whose
+/// baseline is far from the camera x axis (vertical, diagonal) finds almost no matches.
+/// (Step 1 from recorded rows takes any rig.)
+fn front_end_refusal(cfg: &Config) -> Option<String> {
+    let b = cfg.stereo.baseline_nominal_m;
+    let off_axis = b[1].hypot(b[2]).atan2(b[0]).to_degrees();
+    (off_axis > MAX_BASELINE_OFF_AXIS_DEG).then(|| {
+        format!(
+            "stereo.baseline_nominal_m points {off_axis:.1}° away from the left camera's x \
+             axis: the image front end needs a side-by-side rig (within \
+             {MAX_BASELINE_OFF_AXIS_DEG}°); for a vertical one, turn both cameras by 90° \
+             about their optical axes"
+        )
+    })
+}
+
+/// What `srecal run` would refuse before it starts (the rig's geometry for the front
+/// end, and on this machine its output and state folders), checked without creating or
+/// binding anything: `srecal check-config` reports it. Cameras and the serial port are
+/// not among it: `run` waits for them.
 pub fn refusals_here(cfg: &Config) -> Vec<String> {
-    let mut out = Vec::new();
+    let mut out: Vec<String> = front_end_refusal(cfg).into_iter().collect();
     if let Err(e) = crate::output::Outputs::check(&cfg.outputs) {
         out.push(e.to_string());
     }
@@ -161,6 +182,9 @@ pub fn refusals_here(cfg: &Config) -> Vec<String> {
 /// `srecal run`: the cameras and the GPS/INS receiver of the configuration, until
 /// SIGINT/SIGTERM.
 pub fn run(cfg: &Config) -> Result<Summary> {
+    if let Some(e) = front_end_refusal(cfg) {
+        return Err(e);
+    }
     let (left, right) = open_cameras(cfg)?;
     let sink = crate::output::Outputs::open(&cfg.outputs).map_err(|e| e.to_string())?;
     let dir = &cfg.persistence.state_dir;

@@ -48,10 +48,11 @@
 //! computes them (each camera turned by half the stereo rotation, then both about the
 //! same axis until their x axes lie along the baseline); P_i (`projection_matrix`) share
 //! f' = the smaller focal length and a principal point where the two image centres'
-//! rays land on average (zero disparity at infinity), and the right one carries
-//! Tx = −f'·B, B the baseline's length. So a rectified point has the same row in both
-//! images and disparity f'·B / depth. A vertical rig (baseline mostly along y) is
-//! rectified along y, as OpenCV does.
+//! rays land on average (zero disparity at infinity; stereoRectify's f' and c' differ a
+//! little, its R do not), and the right one carries Tx = −f'·B, B the baseline's length.
+//! So a rectified point has the same row in both images and disparity f'·B / depth. A
+//! vertical rig (baseline mostly along y) is rectified along y with Ty = −f'·B, as OpenCV
+//! does; `stereo_image_proc` reads only Tx, and a note says so.
 //!
 //! Numbers are written with the shortest digits that read back to the same f64, always
 //! with a '.' and, in exponent form, a signed exponent (`5.0e-7`), so YAML 1.1 readers
@@ -293,6 +294,13 @@ pub fn export(
         )],
         Format::Ros => {
             let rect = Rectification::new(doc, &geo, width, height);
+            if rect.vertical {
+                notes.push(
+                    "ROS: a vertical rig is rectified along columns (Ty = -f'B in the right \
+                     projection_matrix); stereo_image_proc reads only Tx and gets no depth"
+                        .to_string(),
+                );
+            }
             vec![
                 (
                     "left.yaml".to_string(),
@@ -859,9 +867,11 @@ struct Rectification {
     r: [Matrix3<f64>; 2],
     f: f64,
     c: Vector2<f64>,
-    /// The right camera's centre in the rectified left frame: (−B, 0, 0), or (0, −B, 0)
-    /// for a vertical rig.
+    /// R_right·T: the left camera's centre in the rectified right frame, (−B, 0, 0) (or
+    /// (0, −B, 0) for a vertical rig), which P_right carries as f'·t.
     t: Vector3<f64>,
+    /// Whether the baseline lies along y (a vertical rig).
+    vertical: bool,
 }
 
 impl Rectification {
@@ -897,6 +907,7 @@ impl Rectification {
             f,
             c,
             t: r[1] * geo.t(),
+            vertical: axis == 1,
         }
     }
 

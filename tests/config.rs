@@ -167,11 +167,6 @@ fn every_error_names_its_key() {
         "[stereo]\nbaseline_nominal_m = -0.65\n",
         "stereo.baseline_nominal_m[0]",
     );
-    // a diagonal rig: the stereo matching searches along rows
-    bad(
-        "[stereo]\nbaseline_nominal_m = [0.46, 0.46, 0.0]\n",
-        "stereo.baseline_nominal_m",
-    );
     bad(
         "[system]\nlever_arm_sigma_m = [0.1, 0, 0.1]\n",
         "system.lever_arm_sigma_m[1]",
@@ -191,6 +186,28 @@ fn every_error_names_its_key() {
         "cameras.right.device",
     );
     bad("[camerass]\n", "camerass");
+}
+
+/// A diagonal rig is a valid configuration (step 1 from rows takes it) that `run` refuses:
+/// its image front end searches along rows.
+#[test]
+fn a_diagonal_rig_is_refused_by_run_only() {
+    let c = config::parse("[stereo]\nbaseline_nominal_m = [0.46, 0.46, 0.0]\n").unwrap();
+    let why = srecal::daemon::refusals_here(&c);
+    assert!(
+        why.iter()
+            .any(|w| w.contains("stereo.baseline_nominal_m") && w.contains("45.0°")),
+        "{why:?}"
+    );
+    let e = srecal::daemon::run(&c).err().expect("refused");
+    assert!(e.contains("side-by-side"), "{e}");
+    let side_by_side =
+        config::parse("[stereo]\nbaseline_nominal_m = [0.65, 0.01, -0.02]\n").unwrap();
+    assert!(
+        !srecal::daemon::refusals_here(&side_by_side)
+            .iter()
+            .any(|w| w.contains("stereo"))
+    );
 }
 
 #[test]

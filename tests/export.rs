@@ -412,6 +412,12 @@ fn check_rectified_rows(st: &StereoCalibration, vertical: bool) {
         ..paper_doc(false)
     };
     let e = export(&doc, W, H, Format::Ros).unwrap();
+    assert_eq!(
+        e.notes.iter().any(|n| n.contains("vertical rig")),
+        vertical,
+        "{:?}",
+        e.notes
+    );
     let rb = read_back(&e);
     let rect = rb.rect.unwrap();
     let tol = 1.5 * (e.fit_max_px[0] + e.fit_max_px[1]) + 1e-6;

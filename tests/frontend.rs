@@ -618,6 +618,58 @@ fn the_image_edge_keeps_its_matches_under_strong_distortion() {
     );
 }
 
+/// `img` with the quarter right of `x0` and above `y1` set to `value` (glare, a wiper).
+fn with_quarter(img: &FrameBuf, x0: u32, y1: u32, value: u8) -> FrameBuf {
+    let mut out = img.clone();
+    for y in 0..y1 {
+        for x in x0..img.width {
+            out.data[(y * img.width + x) as usize] = value;
+        }
+    }
+    out
+}
+
+/// What only one view has (a saturated quarter in the right image, or in the left one
+/// between frames) does not move the exposure mapping: the matches outside it are kept
+/// (with the whole frame's statistics a saturated right quarter lost every match).
+#[test]
+fn one_sided_glare_keeps_the_matches_outside_it() {
+    let (cal, scene, poses) = (rig(), plane(), trajectory());
+    let frames: Vec<_> = poses[..2].iter().map(|p| render(&scene, &cal, p)).collect();
+    let motion = RelativeMotion::from_poses(&poses[0], &poses[1]);
+    let run = |r0: &FrameBuf, l1: &FrameBuf, r1: &FrameBuf| {
+        let mut fe = FrontEnd::new(W, H, Config::default());
+        let s0 = fe
+            .process(0, &frames[0].0, r0, &geometry(&cal, None))
+            .unwrap();
+        let s1 = fe
+            .process(1, l1, r1, &geometry(&cal, Some(&motion)))
+            .unwrap();
+        (s0.new_tracks, s1.rows)
+    };
+    let (new0, rows0) = run(&frames[0].1, &frames[1].0, &frames[1].1);
+    let glare = |img: &FrameBuf| with_quarter(img, W / 2, H / 2, 255);
+    let (new, _) = run(&glare(&frames[0].1), &frames[1].0, &frames[1].1);
+    let (_, rows) = run(&frames[0].1, &glare(&frames[1].0), &frames[1].1);
+    let dark = |img: &FrameBuf| with_quarter(img, W / 2, H / 2, 20);
+    let (new_dark, _) = run(&dark(&frames[0].1), &frames[1].0, &frames[1].1);
+    eprintln!(
+        "clean {new0} new, {rows0} rows; right quarter saturated {new} new, dark {new_dark}; \
+         left quarter saturated between frames {rows} rows"
+    );
+    // about a quarter of the features see the spoilt quarter
+    for (got, clean, what) in [
+        (new, new0, "right quarter saturated: new tracks"),
+        (new_dark, new0, "right quarter dark: new tracks"),
+        (rows, rows0, "left quarter saturated: rows"),
+    ] {
+        assert!(
+            got as f64 >= 0.65 * clean as f64,
+            "{what}: {got} of {clean}"
+        );
+    }
+}
+
 #[test]
 fn an_epoch_gap_ends_every_track() {
     let (cal, scene, poses) = (rig(), plane(), trajectory());

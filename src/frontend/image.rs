@@ -17,11 +17,53 @@ pub const PATCH_LEN: usize = PATCH * PATCH;
 /// its gradients and bilinear samples reach.
 pub const MARGIN: i32 = HALF + 1;
 
-/// A frame's grey-level mean and standard deviation.
+/// Blocks across and down over which a frame's exposure is measured.
+pub const EXPOSURE_GRID: (usize, usize) = (4, 4);
+pub const EXPOSURE_BLOCKS: usize = EXPOSURE_GRID.0 * EXPOSURE_GRID.1;
+
+/// A frame's grey-level (mean, standard deviation) per block of [`EXPOSURE_GRID`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Exposure {
-    pub mean: f64,
-    pub sd: f64,
+    pub blocks: [(f64, f64); EXPOSURE_BLOCKS],
+}
+
+impl Exposure {
+    /// Of a frame not seen (no mapping to or from it).
+    pub const NONE: Exposure = Exposure {
+        blocks: [(0.0, 0.0); EXPOSURE_BLOCKS],
+    };
+
+    /// (gain, offset), v ↦ gain·v + offset, turning this exposure into `target`: the
+    /// median gain over the blocks with texture in both (standard deviation ≥ 4), then
+    /// the median offset over all blocks. None when fewer than half the blocks have
+    /// texture (a flat or dark frame says nothing of its exposure).
+    fn mapping_to(&self, target: &Exposure) -> Option<(f64, f64)> {
+        let mut gains = [0.0; EXPOSURE_BLOCKS];
+        let mut n = 0;
+        for (o, t) in self.blocks.iter().zip(&target.blocks) {
+            if o.1 >= 4.0 && t.1 >= 4.0 {
+                gains[n] = t.1 / o.1;
+                n += 1;
+            }
+        }
+        if n < EXPOSURE_BLOCKS / 2 {
+            return None;
+        }
+        let gain = median(&mut gains[..n]).clamp(0.25, 4.0);
+        let mut offsets: [f64; EXPOSURE_BLOCKS] =
+            core::array::from_fn(|i| target.blocks[i].0 - gain * self.blocks[i].0);
+        Some((gain, median(&mut offsets)))
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_unstable_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -52,50 +94,53 @@ impl Padded {
         }
     }
 
-    /// Mean and standard deviation of the image's grey levels (not the border's), from
-    /// every 4th row: plenty for a whole frame's, at a quarter of the reads.
+    /// Grey-level mean and standard deviation of each of the image's [`EXPOSURE_BLOCKS`]
+    /// (a grid), from every 4th row: plenty for an exposure, at a quarter of the reads.
     pub fn exposure(&self) -> Exposure {
-        let (mut sum, mut sq, mut n) = (0u64, 0u64, 0usize);
-        for y in (0..self.height as i32).step_by(4) {
-            n += self.width;
-            let o = self.index(0, y);
-            for &v in &self.data[o..o + self.width] {
-                sum += u64::from(v);
-                sq += u64::from(v) * u64::from(v);
+        let (gx, gy) = EXPOSURE_GRID;
+        let mut acc = [(0u64, 0u64, 0u64); EXPOSURE_BLOCKS];
+        for y in (0..self.height).step_by(4) {
+            let o = self.index(0, y as i32);
+            let row = &self.data[o..o + self.width];
+            let by = y * gy / self.height.max(1);
+            for bx in 0..gx {
+                let seg = &row[bx * self.width / gx..(bx + 1) * self.width / gx];
+                let a = &mut acc[by * gx + bx];
+                for &v in seg {
+                    a.0 += u64::from(v);
+                    a.1 += u64::from(v) * u64::from(v);
+                }
+                a.2 += seg.len() as u64;
             }
         }
-        let n = n.max(1) as f64;
-        let mean = sum as f64 / n;
         Exposure {
-            mean,
-            sd: (sq as f64 / n - mean * mean).max(0.0).sqrt(),
+            blocks: acc.map(|(sum, sq, n)| {
+                let n = n.max(1) as f64;
+                let mean = sum as f64 / n;
+                (mean, (sq as f64 / n - mean * mean).max(0.0).sqrt())
+            }),
         }
     }
 
-    /// Maps the grey levels by the gain and offset that give the image `target`'s mean
-    /// and standard deviation: the SAD matchers compare raw grey levels, and two cameras
-    /// exposing on their own (or one camera's exposure step between frames) differ by
-    /// about a gain and an offset over the whole frame (a right image 20 grey levels
-    /// brighter lost 96 % of the stereo matches). The gain stays within [¼, 4] (a
-    /// nearly flat frame is not blown up into its noise). Views of one exposure differ
-    /// too, by what each sees (on the rendered replica by up to 4 % and 7 grey levels;
-    /// matching those cost 4 % of the rows, the central half's statistics differ more):
-    /// within 8 % and 8 grey levels the image is left as it is.
-    /// `own` is the image's [`exposure`](Self::exposure).
-    pub fn match_exposure(&mut self, own: Exposure, target: Exposure) {
-        let gain = if own.sd >= 1.0 && target.sd >= 1.0 {
-            (target.sd / own.sd).clamp(0.25, 4.0)
-        } else {
-            1.0
+    /// Maps the grey levels by the gain and offset that turn exposure `own` (this
+    /// image's, [`exposure`](Self::exposure)) into `target`: the SAD matchers compare raw
+    /// grey levels, and two cameras exposing on their own (or one camera's exposure step
+    /// between frames) differ by about a gain and an offset over the whole frame (a right
+    /// image 20 grey levels brighter lost 96 % of the stereo matches). Gain and offset are
+    /// medians over the blocks: what only one view has (glare, a dark corner, a saturated
+    /// quarter) moves a few blocks, not the mapping (with the whole frame's mean and
+    /// deviation, a right image with a saturated quarter lost every match). The gain stays
+    /// within [¼, 4], and a mapping that moves mid-grey by under 8 levels with a gain within
+    /// 8 % leaves the image as it is: views of one exposure differ by what each sees.
+    pub fn match_exposure(&mut self, own: &Exposure, target: &Exposure) {
+        let Some((gain, offset)) = own.mapping_to(target) else {
+            return;
         };
-        if (gain - 1.0).abs() < 0.08 && (target.mean - own.mean).abs() < 8.0 {
+        if (gain - 1.0).abs() < 0.08 && (gain * 128.0 + offset - 128.0).abs() < 8.0 {
             return;
         }
-        let lut: [u8; 256] = core::array::from_fn(|v| {
-            ((v as f64 - own.mean) * gain + target.mean)
-                .round()
-                .clamp(0.0, 255.0) as u8
-        });
+        let lut: [u8; 256] =
+            core::array::from_fn(|v| (v as f64 * gain + offset).round().clamp(0.0, 255.0) as u8);
         for y in 0..self.height as i32 {
             let o = self.index(0, y);
             for v in &mut self.data[o..o + self.width] {

@@ -296,7 +296,7 @@ impl FrontEnd {
             per_cell: [0; CELLS],
             next_id: 0,
             prev_epoch: None,
-            prev_exposure: Exposure { mean: 0.0, sd: 0.0 },
+            prev_exposure: Exposure::NONE,
         }
     }
 
@@ -330,9 +330,9 @@ impl FrontEnd {
         // the right image and the previous left (used only against this left, and only
         // now) take this left image's exposure: SAD compares raw grey levels
         let exposure = self.left.exposure();
-        self.right.match_exposure(self.right.exposure(), exposure);
+        self.right.match_exposure(&self.right.exposure(), &exposure);
         let prev = std::mem::replace(&mut self.prev_exposure, exposure);
-        self.prev_left.match_exposure(prev, exposure);
+        self.prev_left.match_exposure(&prev, &exposure);
         self.rows.clear();
         self.cur.clear();
         let mut stats = FrameStats::default();

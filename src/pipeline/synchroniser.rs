@@ -105,6 +105,8 @@ struct Sync {
     stamps: [StampCheck; 2],
     pending: Deque<Pending, PENDING>,
     epochs: EpochCounter,
+    /// Whether the log has said that NMEA records wait for a date.
+    said_undated: bool,
 }
 
 /// Live epoch numbers from the left camera's frame sequence: its differences within one
@@ -153,6 +155,7 @@ impl Sync {
             pairer: Pairer::new(settings.pair_tolerance_ns),
             stamps: [StampCheck::default(); 2],
             pending: Deque::new(),
+            said_undated: false,
             epochs: EpochCounter::default(),
             frames: io.frames,
             gnss: io.gnss.rx,
@@ -268,12 +271,13 @@ impl Sync {
     fn record(&mut self, s: &Stamped) {
         let r = &s.record;
         let Some(gps) = self.timeline.gps_time(r) else {
-            let n = self
-                .shared
+            self.shared
                 .counters
                 .unplaced_records
                 .fetch_add(1, Ordering::Relaxed);
-            if n == 0 && r.time_ref == Some(TimeRef::UtcSod) {
+            if r.time_ref == Some(TimeRef::UtcSod)
+                && !std::mem::replace(&mut self.said_undated, true)
+            {
                 eprintln!(
                     "srecal: GPS/INS {} records carry a time of day but no date, and no dated \
                      record came before: they wait for one (TIME_SYNC, step 2 paused); if this \
