@@ -325,7 +325,7 @@ fn run(cli: Cli) -> Result<()> {
             let cfg =
                 srecal::config::load(&file).map_err(|e| format!("{}: {e}", file.display()))?;
             for r in srecal::daemon::refusals_here(&cfg) {
-                eprintln!("warning: on this machine `srecal run` would refuse it: {r}");
+                eprintln!("warning: `srecal run` would refuse it here: {r}");
             }
             emit(&format!("{}: valid\n{}", file.display(), cfg.summary()))
         }
