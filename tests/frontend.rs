@@ -653,20 +653,59 @@ fn one_sided_glare_keeps_the_matches_outside_it() {
     let (_, rows) = run(&frames[0].1, &glare(&frames[1].0), &frames[1].1);
     let dark = |img: &FrameBuf| with_quarter(img, W / 2, H / 2, 20);
     let (new_dark, _) = run(&dark(&frames[0].1), &frames[1].0, &frames[1].1);
+    // a saturated top half of the left image: the target of both mappings
+    let half = |img: &FrameBuf| with_quarter(img, 0, H / 2, 255);
+    let new_left_half = FrontEnd::new(W, H, Config::default())
+        .process(0, &half(&frames[0].0), &frames[0].1, &geometry(&cal, None))
+        .unwrap()
+        .new_tracks;
     eprintln!(
         "clean {new0} new, {rows0} rows; right quarter saturated {new} new, dark {new_dark}; \
-         left quarter saturated between frames {rows} rows"
+         left quarter saturated between frames {rows} rows; left top half saturated \
+         {new_left_half} new"
     );
-    // about a quarter of the features see the spoilt quarter
-    for (got, clean, what) in [
-        (new, new0, "right quarter saturated: new tracks"),
-        (new_dark, new0, "right quarter dark: new tracks"),
-        (rows, rows0, "left quarter saturated: rows"),
+    // about a quarter (a half) of the features see the spoilt quarter (half)
+    for (got, clean, share, what) in [
+        (new, new0, 0.75, "right quarter saturated: new tracks"),
+        (new_dark, new0, 0.75, "right quarter dark: new tracks"),
+        (rows, rows0, 0.75, "left quarter saturated: rows"),
+        (
+            new_left_half,
+            new0,
+            0.5,
+            "left top half saturated: new tracks",
+        ),
     ] {
         assert!(
-            got as f64 >= 0.65 * clean as f64,
+            got as f64 >= 0.85 * share * clean as f64,
             "{what}: {got} of {clean}"
         );
+    }
+}
+
+/// Most of the frame flat in both views (sky, a wall), the rest textured: the few
+/// textured blocks still give the mapping (it needed half the blocks textured).
+#[test]
+fn a_mostly_flat_frame_still_gets_its_exposure_matched() {
+    let (cal, scene, poses) = (rig(), plane(), trajectory());
+    let (l, r) = render(&scene, &cal, &poses[0]);
+    let sky = |img: &FrameBuf| with_quarter(img, 0, 3 * H / 4, 200);
+    let (l, r) = (sky(&l), sky(&r));
+    let new = |right: &FrameBuf| {
+        FrontEnd::new(W, H, Config::default())
+            .process(0, &l, right, &geometry(&cal, None))
+            .unwrap()
+            .new_tracks
+    };
+    let (same, brighter, darker) = (
+        new(&r),
+        new(&exposed(&r, 1.0, 20.0)),
+        new(&exposed(&r, 0.8, 0.0)),
+    );
+    eprintln!("75 % flat: {same} new tracks; right +20 {brighter}, x0.8 {darker}");
+    assert!(same > 100, "{same}");
+    for got in [brighter, darker] {
+        assert!(got as f64 >= 0.9 * same as f64, "{got} of {same}");
     }
 }
 

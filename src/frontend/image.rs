@@ -33,26 +33,32 @@ impl Exposure {
         blocks: [(0.0, 0.0); EXPOSURE_BLOCKS],
     };
 
-    /// (gain, offset), v ↦ gain·v + offset, turning this exposure into `target`: the
-    /// median gain over the blocks with texture in both (standard deviation ≥ 4), then
-    /// the median offset over all blocks. None when fewer than half the blocks have
-    /// texture (a flat or dark frame says nothing of its exposure).
+    /// (gain, offset), v ↦ gain·v + offset, turning this exposure into `target`: medians
+    /// over the blocks with texture in both (standard deviation ≥ 4) of the gain, then of
+    /// the offset at that gain. A block flat or clipped in either view (sky, glare, a
+    /// saturated half) says nothing of the exposure and takes no part: with every block
+    /// voting on the offset, a saturated top half of the left image moved mid-grey by
+    /// +126 and lost every match. None with fewer than 3 such blocks.
     fn mapping_to(&self, target: &Exposure) -> Option<(f64, f64)> {
         let mut gains = [0.0; EXPOSURE_BLOCKS];
+        let mut used = [0; EXPOSURE_BLOCKS];
         let mut n = 0;
-        for (o, t) in self.blocks.iter().zip(&target.blocks) {
+        for (i, (o, t)) in self.blocks.iter().zip(&target.blocks).enumerate() {
             if o.1 >= 4.0 && t.1 >= 4.0 {
                 gains[n] = t.1 / o.1;
+                used[n] = i;
                 n += 1;
             }
         }
-        if n < EXPOSURE_BLOCKS / 2 {
+        if n < 3 {
             return None;
         }
         let gain = median(&mut gains[..n]).clamp(0.25, 4.0);
-        let mut offsets: [f64; EXPOSURE_BLOCKS] =
-            core::array::from_fn(|i| target.blocks[i].0 - gain * self.blocks[i].0);
-        Some((gain, median(&mut offsets)))
+        let mut offsets = [0.0; EXPOSURE_BLOCKS];
+        for (k, &i) in used[..n].iter().enumerate() {
+            offsets[k] = target.blocks[i].0 - gain * self.blocks[i].0;
+        }
+        Some((gain, median(&mut offsets[..n])))
     }
 }
 
