@@ -332,15 +332,17 @@ impl FrontEnd {
         let exposure = self.left.exposure();
         self.right.match_exposure(&self.right.exposure(), &exposure);
         let prev = std::mem::replace(&mut self.prev_exposure, exposure);
-        self.prev_left.match_exposure(&prev, &exposure);
+        let continues = self
+            .prev_epoch
+            .is_some_and(|p| p.checked_add(1) == Some(epoch));
+        if continues {
+            self.prev_left.match_exposure(&prev, &exposure);
+        }
         self.rows.clear();
         self.cur.clear();
         let mut stats = FrameStats::default();
         let t0 = Instant::now();
-        if self
-            .prev_epoch
-            .is_some_and(|p| p.checked_add(1) == Some(epoch))
-        {
+        if continues {
             self.continue_tracks(geo, &mut stats);
             self.gate(geo, &mut stats);
             self.emit(epoch, &mut stats);
